@@ -1,0 +1,23 @@
+"""vcskill: fast, safe learning of variable-compliance robotic assembly skills.
+
+``import vcskill`` registers the Gymnasium env ``vcskill/PegInHole2D-v0``.
+"""
+
+from vcskill.task import TaskConfig
+
+__version__ = "0.1.0"
+__all__ = ["TaskConfig", "__version__"]
+
+
+def _register() -> None:
+    import gymnasium
+
+    if "vcskill/PegInHole2D-v0" not in gymnasium.registry:
+        gymnasium.register(
+            id="vcskill/PegInHole2D-v0",
+            entry_point="vcskill.env:make_env",
+            max_episode_steps=None,  # the env truncates at TaskConfig.max_steps itself
+        )
+
+
+_register()

@@ -1,0 +1,338 @@
+"""PegInHoleEnv: the paper's variable-compliance insertion as a Gymnasium env.
+
+## Description
+A 23.00 mm peg held by a Cartesian stiffness controller is inserted into a 23.04 mm, 36 mm
+deep slot (paper §IV.A), simulated quasi-statically in MuJoCo. Each step the agent moves the
+reference pose and chooses the stiffness (eq. 2); the robot settles; the spring wrench is
+sensed. Registered as ``vcskill/PegInHole2D-v0``.
+
+## Action Space
+``[Δx_d, Δy_d, Δw_d, k_x, k_y, k_w]`` (eq. 2), limited by eq. (3): |Δx_d|, |Δy_d| ≤ 1 mm,
+|Δw_d| ≤ 2°, k ∈ [0, (4000 N/m, 4000 N/m, 200 N·m/rad)]. Normalized (default): [-1, 1]^6 with
+Δ/Δ^Lmt and 2k/k^Lmt − 1. Out-of-range actions are clipped and ``info["clipped"]`` is set;
+NaN/inf or a wrong shape raise ``ValueError``.
+
+## Observation Space
+13 numbers (eq. 8): e = x_d − x (3), f = K e (3), Δf (3), Δx (3), ξ = depth/H (1).
+Normalized (default): e by f^Lmt/k^Lmt, f and Δf by f^Lmt, Δx by Δx^Lmt, ξ as is.
+
+## Rewards
+Eq. (10) with (w_dis, w_f, w_stf) = (1, 1, 0.1) plus r_end of eq. (11); the terms are in
+``info["reward_terms"]``.
+
+## Starting State
+Tilt e_w ~ U(−3°, 3°) (``options={"angle_deg": a}`` fixes it), an unobserved lateral hole offset
+~ U(−0.5, 0.5) mm (``"offset_mm"``), the peg's lowest point ``start_gap_mm`` above the mouth,
+the reference on the pose (zero force). After an overload in ``on_overload="recover"`` mode, the
+next reset starts from the LPPR-recovered state instead (§II.C).
+
+## Episode End
+Terminated: ξ > 0.98 (success, +1); any |f_i| > f^Lmt_i (overload, −1; not in "continue" mode);
+the tip leaves the allowable workspace (−1, ``info["out_of_workspace"]``). Truncated: T = 100
+steps, or a simulation error (``info["sim_error"]``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from vcskill.reward import is_overload, reward_terms, terminal_reward
+from vcskill.safety import lppr
+from vcskill.sim import PhysicsConfig, StiffnessRobot
+from vcskill.task import ACT_DIM, OBS_DIM, TaskConfig, denormalize_action, normalize_action, normalize_obs
+
+ON_OVERLOAD_MODES = ("recover", "continue")
+
+
+class PegInHoleEnv(gym.Env):
+    __doc__ = __doc__
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
+
+    def __init__(
+        self,
+        task: TaskConfig | None = None,
+        *,
+        normalized: bool = True,
+        on_overload: str = "recover",
+        render_mode: str | None = None,
+        physics: PhysicsConfig | None = None,
+    ):
+        if on_overload not in ON_OVERLOAD_MODES:
+            raise ValueError(f"on_overload must be one of {ON_OVERLOAD_MODES}, got {on_overload!r}")
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.task = task or TaskConfig()
+        self.normalized = normalized
+        self.on_overload = on_overload
+        self.render_mode = render_mode
+        self.robot = StiffnessRobot(self.task, physics)
+
+        if normalized:
+            self.action_space = spaces.Box(-1.0, 1.0, shape=(ACT_DIM,), dtype=np.float32)
+        else:
+            self.action_space = spaces.Box(
+                self.task.action_low.astype(np.float32), self.task.action_high.astype(np.float32), dtype=np.float32
+            )
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(OBS_DIM,), dtype=np.float32)
+
+        self.lppr_events: deque[dict] = deque(maxlen=100_000)
+        """Every LPPR event: wrench before, after recovery, and after the next step (Fig. 5)."""
+        self._steps = 0
+        self._prev_pose = np.zeros(3)
+        self._prev_wrench = np.zeros(3)
+        self._last_wrench = np.zeros(3)
+        self._pending_overload = False  # the last step overloaded: LPPR acts next
+        self._recoveries_in_a_row = 0
+        self._open_event: dict | None = None
+        self._last_info: dict = {}
+
+    # --- action conversion ------------------------------------------------------
+    def encode_action(self, physical_action: np.ndarray) -> np.ndarray:
+        """A physical action (6,) in this env's action space (normalized or not)."""
+        physical_action = np.asarray(physical_action, dtype=float)
+        return (normalize_action(physical_action, self.task) if self.normalized else physical_action).astype(
+            np.float32
+        )
+
+    def decode_action(self, action) -> tuple[np.ndarray, bool]:
+        """Validate and clip an action of this env's space; return (physical action (6,), clipped?)."""
+        try:
+            action = np.asarray(action, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"action must be a numeric array of shape ({ACT_DIM},): {exc}") from None
+        if action.shape != (ACT_DIM,):
+            raise ValueError(f"action must have shape ({ACT_DIM},), got {action.shape}")
+        bad = ~np.isfinite(action)
+        if bad.any():
+            names = ["dx_d", "dy_d", "dw_d", "k_x", "k_y", "k_w"]
+            raise ValueError(f"action has non-finite entries: {[names[i] for i in np.flatnonzero(bad)]}")
+        low, high = self.action_space.low.astype(float), self.action_space.high.astype(float)
+        clipped_action = np.clip(action, low, high)
+        # float32 round-off of the bounds is not clipping
+        clipped = bool(np.any(np.abs(clipped_action - action) > 1e-6 * np.maximum(1.0, np.abs(high))))
+        physical = denormalize_action(clipped_action, self.task) if self.normalized else clipped_action
+        # exact physical bounds of eq. (3), whatever float32 did to the box
+        physical = np.clip(physical, self.task.action_low, self.task.action_high)
+        return physical, clipped
+
+    # --- geometry of the state ------------------------------------------------------
+    def _tip_in_hole(self) -> tuple[float, float]:
+        """(lateral offset of the tip from the hole axis [m], height of the tip above the mouth [m])."""
+        tip = self.robot.tip_position
+        return float(tip[0] - self.robot.hole_offset), float(tip[1])
+
+    def _depth_fraction(self) -> float:
+        """ξ: insertion depth / H, counted only while the tip is inside the hole (eq. 8)."""
+        lateral, height = self._tip_in_hole()
+        inside = abs(lateral) < 0.5 * self.task.hole_width_mm * 1e-3 and height < 0
+        return float(min(1.0, -height / self.task.hole_depth)) if inside else 0.0
+
+    def _out_of_workspace(self) -> bool:
+        lateral, height = self._tip_in_hole()
+        t = self.task
+        return bool(
+            abs(lateral) > t.workspace_lateral_mm * 1e-3
+            or height > t.workspace_above_mm * 1e-3
+            or abs(self.robot.pose[2]) > math.radians(t.workspace_angle_deg)
+        )
+
+    def _sense(self, wrench: np.ndarray) -> np.ndarray:
+        if self.task.force_noise_N <= 0:
+            return wrench
+        sigma = self.task.force_noise_N * np.array([1.0, 1.0, self.task.torque_limit_Nm / self.task.force_limit_xy_N])
+        return wrench + self.np_random.normal(0.0, sigma)
+
+    def _observation(self, wrench: np.ndarray) -> np.ndarray:
+        """The 13-vector of eq. (8) in physical units."""
+        pose = self.robot.pose
+        e = self.robot.reference - pose
+        return np.concatenate([e, wrench, wrench - self._prev_wrench, pose - self._prev_pose, [self._depth_fraction()]])
+
+    def _emit(self, obs_physical: np.ndarray) -> np.ndarray:
+        obs = normalize_obs(obs_physical, self.task) if self.normalized else obs_physical
+        return obs.astype(np.float32)
+
+    # --- reset ------------------------------------------------------------------
+    def _fresh_start(self, options: dict) -> dict:
+        t = self.task
+        if "angle_deg" in options:
+            angle_deg = float(options["angle_deg"])
+        else:
+            angle_deg = self.np_random.uniform(-t.train_angle_range_deg, t.train_angle_range_deg)
+        if "offset_mm" in options:
+            offset_mm = float(options["offset_mm"])
+        else:
+            offset_mm = self.np_random.uniform(-t.hole_offset_range_mm, t.hole_offset_range_mm)
+        if not (math.isfinite(angle_deg) and abs(angle_deg) < t.workspace_angle_deg):
+            raise ValueError(f"angle_deg must be finite and inside ±{t.workspace_angle_deg}°, got {angle_deg}")
+        if not (math.isfinite(offset_mm) and abs(offset_mm) < t.workspace_lateral_mm):
+            raise ValueError(f"offset_mm must be finite and inside ±{t.workspace_lateral_mm} mm, got {offset_mm}")
+        w = math.radians(angle_deg)
+        self.robot.set_hole_offset(offset_mm * 1e-3)
+        tip_y = start_height(t, w) + t.start_gap_mm * 1e-3
+        self.robot.place(np.array([0.0, tip_y, w]), 0.5 * t.stiffness_limit)
+        self._recoveries_in_a_row = 0
+        return {"start": "fresh", "angle_deg": angle_deg, "offset_mm": offset_mm}
+
+    def _recover(self) -> dict:
+        """LPPR from the overloaded state (eq. 5, 7) with unchanged stiffness; settle; start there."""
+        before = self._last_wrench.copy()
+        wrench = before
+        rounds = 0
+        result = None
+        while rounds < 5 and is_overload(wrench, self.task).any():
+            reference, epsilon, _ = lppr(self.robot.reference, self.robot.pose, wrench, self.task.force_limit)
+            result = self.robot.step(reference, self.robot.stiffness)
+            wrench = result.wrench
+            rounds += 1
+        event = {
+            "before": before.tolist(),
+            "epsilon": epsilon.tolist(),
+            "after": wrench.tolist(),
+            "rounds": rounds,
+            "inside_after_one": rounds == 1 and not bool(is_overload(wrench, self.task).any()),
+            "next": None,
+        }
+        self.lppr_events.append(event)
+        self._open_event = event
+        self._recoveries_in_a_row += 1
+        self._last_wrench = wrench
+        return {"start": "recovered", "lppr_event": event, "sim_error": None if result is None or not
+                result.diverged else "diverged during LPPR recovery"}
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        options = dict(options or {})
+        fixed_start = "angle_deg" in options or "offset_mm" in options or options.get("fresh", False)
+        start_info: dict = {}
+        if (
+            self._pending_overload
+            and self.on_overload == "recover"
+            and not fixed_start
+            and seed is None
+            and self._recoveries_in_a_row < self.task.max_recoveries_in_a_row
+        ):
+            start_info = self._recover()
+            if start_info.get("sim_error") or is_overload(self._last_wrench, self.task).any():
+                start_info = self._fresh_start(options)
+        else:
+            start_info = self._fresh_start(options)
+        self._pending_overload = False
+        self._steps = 0
+        wrench = self._sense(self.robot.sensed_wrench())
+        self._prev_pose = self.robot.pose
+        self._prev_wrench = wrench
+        self._last_wrench = wrench
+        obs = self._observation(wrench)
+        info = self._info(obs, wrench, peak=np.abs(wrench), clipped=False) | start_info
+        self._last_info = info
+        return self._emit(obs), info
+
+    # --- step -------------------------------------------------------------------
+    def step(self, action):
+        physical, clipped = self.decode_action(action)
+        t = self.task
+        lppr_active = False
+        reference = self.robot.reference
+        if self._pending_overload:
+            # "continue" mode: LPPR acts in this step, u = [a, ε] (eq. 19, 20)
+            reference, epsilon, lppr_active = lppr(reference, self.robot.pose, self._last_wrench, t.force_limit)
+            event = {"before": self._last_wrench.tolist(), "epsilon": epsilon.tolist(), "after": None,
+                     "rounds": 1, "inside_after_one": None, "next": None}
+            self.lppr_events.append(event)
+        self._pending_overload = False
+        self._prev_pose = self.robot.pose
+        self._prev_wrench = self._last_wrench
+        result = self.robot.step(reference + physical[:3], physical[3:])
+        self._steps += 1
+
+        sim_error = None
+        if result.diverged:
+            sim_error = "the simulation diverged"
+        elif not result.settled and result.residual > self.robot.physics.settle_residual_tol:
+            sim_error = f"the step did not settle (residual {result.residual:.3g} after {result.substeps} substeps)"
+        if sim_error:
+            self.robot.place(self._prev_pose, self.robot.stiffness)
+        wrench = self._sense(self.robot.sensed_wrench())
+        self._last_wrench = wrench
+        obs = self._observation(wrench)
+
+        if lppr_active:
+            event["after"] = wrench.tolist()
+            event["inside_after_one"] = not bool(is_overload(wrench, t).any())
+            self._open_event = event
+        elif self._open_event is not None:
+            self._open_event["next"] = wrench.tolist()
+            self._open_event = None
+
+        overload = bool(is_overload(wrench, t).any()) and sim_error is None
+        success = obs[12] > t.success_depth_fraction and not overload
+        out = self._out_of_workspace() and sim_error is None
+        terms = reward_terms(obs[10], wrench, physical[3:], t)  # eq. (10)
+        terms["end"] = terminal_reward(success, overload, out)  # eq. (11)
+        reward = float(sum(terms.values()))
+
+        terminated = bool(success or out or (overload and self.on_overload == "recover"))
+        truncated = bool(not terminated and (self._steps >= t.max_steps or sim_error is not None))
+        if overload:
+            self._pending_overload = True
+        if success or truncated or out or sim_error:
+            self._recoveries_in_a_row = 0
+            self._pending_overload = self._pending_overload and not (success or out or sim_error)
+        info = self._info(obs, wrench, peak=result.peak_wrench, clipped=clipped)
+        info.update(
+            success=bool(success), overload=overload, out_of_workspace=bool(out), lppr_active=lppr_active,
+            reward_terms=terms, sim_error=sim_error, settled=result.settled, substeps=result.substeps,
+            residual=result.residual, penetration_um=result.penetration * 1e6,
+        )
+        self._last_info = info
+        return self._emit(obs), reward, terminated, truncated, info
+
+    def _info(self, obs: np.ndarray, wrench: np.ndarray, peak: np.ndarray, clipped: bool) -> dict:
+        return {
+            "success": False,
+            "overload": False,
+            "out_of_workspace": False,
+            "lppr_active": False,
+            "sim_error": None,
+            "clipped": clipped,
+            "depth_mm": float(obs[12] * self.task.hole_depth_mm),
+            "pose": self.robot.pose,
+            "reference": self.robot.reference.copy(),
+            "stiffness": self.robot.stiffness.copy(),
+            "wrench": np.asarray(wrench, dtype=float).copy(),
+            "peak_wrench": np.asarray(peak, dtype=float).copy(),
+            "hole_offset_mm": self.robot.hole_offset * 1e3,
+            "reward_terms": {},
+        }
+
+    # --- render -----------------------------------------------------------------
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        from vcskill.rendering import draw_frame
+
+        return draw_frame(self.task, self.robot, self._last_info)
+
+
+def start_height(task: TaskConfig, w: float) -> float:
+    """Tip height at which the peg's lowest point (a fillet) touches y = 0 at tilt ``w`` [m]."""
+    r, half = task.fillet_mm * 1e-3, 0.5 * task.peg_width_mm * 1e-3
+    c, s = math.cos(w), math.sin(w)
+    # fillet centres at (±(d/2 − r), r) in the peg frame; lowest point is r below the lower one
+    centre_heights = [sign * (half - r) * s + r * c for sign in (-1.0, 1.0)]
+    return r - min(centre_heights)
+
+
+def make_env(robot: str | None = None, **kwargs) -> gym.Env:
+    """Entry point of ``vcskill/PegInHole2D-v0``; ``robot="tcp://host:port"`` drives a remote robot."""
+    if robot is not None:
+        from vcskill.bridge.client import RemotePegInHoleEnv
+
+        return RemotePegInHoleEnv(robot, **kwargs)
+    return PegInHoleEnv(**kwargs)

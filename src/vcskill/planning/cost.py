@@ -1,0 +1,237 @@
+"""Costs for the iLQG planner: the task cost −r of eq. (10) and a generic quadratic cost.
+
+**TaskCost** works in normalized coordinates (``vcskill.task.normalize_obs`` /
+``normalize_action``), where the quantities of eq. (10) read
+
+    Δy_{t+1}/Δy_d^Lmt = s'[10],    f_{t+1}/f^upperLmt = s'[3:6],    k_t/k^upperLmt = (a[3:6] + 1)/2,
+
+so that (with (w_dis, w_f, w_stf) of the task, eq. 10)
+
+    −r_t = w_dis s'[10] + w_f ‖s'[3:6]‖∞² + w_stf ‖(a[3:6] + 1)/2‖∞²      (r_end aside).
+
+**Smoothing of the ∞-norms.** ‖v‖∞² = max_i v_i² is replaced by the log-sum-exp soft maximum of
+the squares, with temperature τ::
+
+    smax_τ(v) = τ log Σ_i exp(v_i²/τ),      0 ≤ smax_τ(v) − ‖v‖∞² ≤ τ log N      (N = 3 here),
+
+(the lower bound: the largest term alone; the upper: N equal terms). It is C^∞, convex (a convex
+increasing function of the convex v_i²) and its exact Hessian is positive semi-definite, so the
+planner needs no Gauss–Newton approximation. With τ = 0.01 the error is ≤ 0.011 per ∞-norm term,
+i.e. the smoothed −r exceeds the true one by at most (w_f + w_stf) τ log 3 ≈ 0.012 per step.
+
+**Overload (eq. 11).** The overload branch r_end = −1 for |f_i| > f_i^Lmt is a step, useless to a
+gradient method; it is replaced by a convex softplus hinge per DOF on the normalized wrench::
+
+    φ(f) = (w_over/β) [log(1 + e^{β(f − 1)}) + log(1 + e^{β(−f − 1)})],
+
+a smooth version of w_over·max(0, |f| − 1): 0 < φ(f) − w_over·max(0, |f| − 1) ≤ w_over (log 2 + e^{−β})/β,
+the excess being largest at |f| = 1 and decaying as e^{−β(1 − |f|)} inside the limits. Defaults
+w_over = 10 (an overshoot of 10 % of the limit costs as much as the −1 of eq. 11), β = 20.
+
+**Progress (optional).** −w_ξ s'[12] rewards insertion depth ξ (default w_ξ = 0: eq. 10 has none;
+the success bonus r_end = +1 of eq. 11 is not modelled).
+
+**Stage split.** r_t(a_t, s_{t+1}) of eq. (10) scores an action and the state it leads to, so the
+action term lives in the running cost and the state terms score each *next* state:
+l(s_t, a_t, t) = c_a(a_t) + [t ≥ 1] c_s(s_t), l_f(s_H) = c_s(s_H), and
+Σ_t l + l_f = −Σ_{t<H} r_t exactly (without r_end). For H = 1: minimize c_a(a_0) + c_s(s_1).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from vcskill.task import ACT_DIM, OBS_DIM, OBS_SLICES, TaskConfig
+
+_F = OBS_SLICES["f"]  # normalized wrench f/f^Lmt, s[3:6]
+_DY = OBS_SLICES["dx"].start + 1  # normalized Δy/Δy_d^Lmt, s[10]
+_XI = OBS_SLICES["xi"].start  # insertion fraction ξ, s[12]
+_K = slice(3, 6)  # stiffness part of the normalized action
+
+
+def smooth_max_sq(v: np.ndarray, temperature: float) -> float:
+    """smax_τ(v) = τ log Σ exp(v_i²/τ), the smoothed ‖v‖∞² (0 ≤ error ≤ τ log N); v (N,)."""
+    z = np.square(np.asarray(v, dtype=float))
+    z_max = float(z.max())
+    return z_max + temperature * math.log(float(np.exp((z - z_max) / temperature).sum()))
+
+
+def smooth_max_sq_derivatives(v: np.ndarray, temperature: float) -> tuple[float, np.ndarray, np.ndarray]:
+    """Value, gradient (N,) and exact Hessian (N, N) of smax_τ(v) (``smooth_max_sq``).
+
+    With p = softmax(v²/τ): ∂/∂v_i = 2 p_i v_i and
+    ∂²/∂v_i∂v_j = 2 p_i δ_ij + (4/τ) v_i v_j (p_i δ_ij − p_i p_j)   (PSD).
+    """
+    v = np.asarray(v, dtype=float)
+    z = v * v
+    z_max = float(z.max())
+    e = np.exp((z - z_max) / temperature)
+    s = float(e.sum())
+    p = e / s
+    value = z_max + temperature * math.log(s)
+    grad = 2.0 * p * v
+    pv = p * v
+    hess = (4.0 / temperature) * (np.diag(pv * v) - np.outer(pv, pv))
+    hess[np.diag_indices_from(hess)] += 2.0 * p
+    return value, grad, hess
+
+
+def _sigmoid(y: np.ndarray) -> np.ndarray:
+    return 0.5 * (1.0 + np.tanh(0.5 * y))  # overflow-free logistic
+
+
+class TaskCost:
+    """−r of eq. (10) in normalized coordinates, smoothed, plus the overload penalty of eq. (11).
+
+    State s: normalized observation (13,) of eq. (8); action a: normalized action (6,) in [−1, 1].
+    Implements the ``vcskill.planning.ilqg.Cost`` protocol; see the module docstring for the
+    terms, the smoothing and its error bounds.
+    """
+
+    def __init__(
+        self,
+        task: TaskConfig,
+        *,
+        temperature: float = 0.01,
+        overload_weight: float = 10.0,
+        overload_sharpness: float = 20.0,
+        progress_weight: float = 0.0,
+    ):
+        for name, value in (
+            ("temperature", temperature),
+            ("overload_sharpness", overload_sharpness),
+        ):
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name}: must be a positive finite number, got {value!r}")
+        for name, value in (("overload_weight", overload_weight), ("progress_weight", progress_weight)):
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name}: must be a non-negative finite number, got {value!r}")
+        self.task = task
+        self.w_dis, self.w_f, self.w_stf = (float(w) for w in task.reward_weights)
+        self.temperature = float(temperature)
+        """τ of the log-sum-exp soft maximum."""
+        self.overload_weight = float(overload_weight)
+        """w_over: slope of the overload hinge per unit of normalized wrench beyond the limit."""
+        self.overload_sharpness = float(overload_sharpness)
+        """β of the softplus hinge (in 1/normalized wrench)."""
+        self.progress_weight = float(progress_weight)
+        """w_ξ of the optional progress bonus −w_ξ ξ'."""
+
+    @property
+    def smoothing_error_bound(self) -> float:
+        """Upper bound on (smoothed − exact) of the ∞-norm terms per step: (w_f + w_stf) τ log 3."""
+        return (self.w_f + self.w_stf) * self.temperature * math.log(3.0)
+
+    # --- the two stage terms ------------------------------------------------------------
+    def action_cost(self, a: np.ndarray) -> float:
+        """c_a(a) = w_stf smax_τ((a[3:6] + 1)/2), the stiffness term of eq. (10); a (6,)."""
+        return self.w_stf * smooth_max_sq(0.5 * (a[_K] + 1.0), self.temperature)
+
+    def state_cost(self, s: np.ndarray) -> float:
+        """c_s(s') = w_dis s'[10] + w_f smax_τ(s'[3:6]) + Σ φ(s'[3:6]) − w_ξ s'[12]; s (13,)."""
+        f = s[_F]
+        beta = self.overload_sharpness
+        overload = float(np.logaddexp(0.0, beta * (f - 1.0)).sum() + np.logaddexp(0.0, -beta * (f + 1.0)).sum())
+        return (
+            self.w_dis * s[_DY]  # eq. (10), displacement
+            + self.w_f * smooth_max_sq(f, self.temperature)  # eq. (10), force
+            + self.overload_weight / beta * overload  # eq. (11), overload branch (smoothed)
+            - self.progress_weight * s[_XI]
+        )
+
+    def action_cost_derivatives(self, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Gradient (6,) and exact Hessian (6, 6) of ``action_cost``."""
+        _, g, h = smooth_max_sq_derivatives(0.5 * (a[_K] + 1.0), self.temperature)
+        grad = np.zeros(ACT_DIM)
+        hess = np.zeros((ACT_DIM, ACT_DIM))
+        grad[_K] = 0.5 * self.w_stf * g  # chain rule through k/k^Lmt = (a + 1)/2
+        hess[_K, _K] = 0.25 * self.w_stf * h
+        return grad, hess
+
+    def state_cost_derivatives(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Gradient (13,) and exact Hessian (13, 13) of ``state_cost``."""
+        f = s[_F]
+        beta = self.overload_sharpness
+        _, g, h = smooth_max_sq_derivatives(f, self.temperature)
+        sig_hi = _sigmoid(beta * (f - 1.0))
+        sig_lo = _sigmoid(-beta * (f + 1.0))
+        grad = np.zeros(OBS_DIM)
+        hess = np.zeros((OBS_DIM, OBS_DIM))
+        grad[_F] = self.w_f * g + self.overload_weight * (sig_hi - sig_lo)
+        grad[_DY] = self.w_dis
+        grad[_XI] = -self.progress_weight
+        h = self.w_f * h
+        h[np.diag_indices_from(h)] += (
+            self.overload_weight * beta * (sig_hi * (1.0 - sig_hi) + sig_lo * (1.0 - sig_lo))
+        )
+        hess[_F, _F] = h
+        return grad, hess
+
+    # --- the ilqg Cost protocol -----------------------------------------------------------
+    def running(self, x: np.ndarray, u: np.ndarray, t: int) -> float:
+        """l(s_t, a_t, t) = c_a(a_t) + [t ≥ 1] c_s(s_t) (s_0 is given, so it is not scored)."""
+        value = self.action_cost(u)
+        if t > 0:
+            value += self.state_cost(x)
+        return value
+
+    def running_derivatives(self, x: np.ndarray, u: np.ndarray, t: int):
+        """(l_x (13,), l_u (6,), l_xx (13, 13), l_uu (6, 6), l_ux (6, 13)); l_ux = 0."""
+        l_u, l_uu = self.action_cost_derivatives(u)
+        if t > 0:
+            l_x, l_xx = self.state_cost_derivatives(x)
+        else:
+            l_x, l_xx = np.zeros(OBS_DIM), np.zeros((OBS_DIM, OBS_DIM))
+        return l_x, l_u, l_xx, l_uu, np.zeros((ACT_DIM, OBS_DIM))
+
+    def terminal(self, x: np.ndarray) -> float:
+        """l_f(s_H) = c_s(s_H)."""
+        return self.state_cost(x)
+
+    def terminal_derivatives(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(l_x (13,), l_xx (13, 13)) of the terminal cost."""
+        return self.state_cost_derivatives(x)
+
+
+class QuadraticCost:
+    """l(x, u) = ½xᵀQx + ½uᵀRu + uᵀNx + qᵀx + rᵀu,  l_f(x) = ½xᵀQ_f x + q_fᵀx.
+
+    Q (n, n), Q_f (n, n) symmetric PSD; R (m, m) symmetric PD; N (m, n); q, q_f (n,); r (m,).
+    Time-invariant; the LQR oracle of the tests and a generic building block.
+    """
+
+    def __init__(self, Q, R, Q_f, *, N=None, q=None, r=None, q_f=None):
+        self.Q = np.asarray(Q, dtype=float)
+        self.R = np.asarray(R, dtype=float)
+        self.Q_f = np.asarray(Q_f, dtype=float)
+        n, m = self.Q.shape[0], self.R.shape[0]
+        if self.Q.shape != (n, n) or self.Q_f.shape != (n, n) or self.R.shape != (m, m):
+            raise ValueError(f"Q, Q_f: expected ({n}, {n}); R: expected ({m}, {m})")
+        self.N = np.zeros((m, n)) if N is None else np.asarray(N, dtype=float)
+        self.q = np.zeros(n) if q is None else np.asarray(q, dtype=float)
+        self.r = np.zeros(m) if r is None else np.asarray(r, dtype=float)
+        self.q_f = np.zeros(n) if q_f is None else np.asarray(q_f, dtype=float)
+        if self.N.shape != (m, n) or self.q.shape != (n,) or self.r.shape != (m,) or self.q_f.shape != (n,):
+            raise ValueError("N, q, r, q_f: shapes must be (m, n), (n,), (m,), (n,)")
+
+    def running(self, x, u, t):
+        return float(
+            0.5 * x @ self.Q @ x + 0.5 * u @ self.R @ u + u @ self.N @ x + self.q @ x + self.r @ u
+        )
+
+    def running_derivatives(self, x, u, t):
+        return (
+            self.Q @ x + self.N.T @ u + self.q,
+            self.R @ u + self.N @ x + self.r,
+            self.Q,
+            self.R,
+            self.N,
+        )
+
+    def terminal(self, x):
+        return float(0.5 * x @ self.Q_f @ x + self.q_f @ x)
+
+    def terminal_derivatives(self, x):
+        return self.Q_f @ x + self.q_f, self.Q_f

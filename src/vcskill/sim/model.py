@@ -1,0 +1,153 @@
+"""MJCF of the 2D peg-in-hole cell, generated from a TaskConfig.
+
+MuJoCo axes map one-to-one on the paper's plane oxy: MuJoCo x = lateral x, MuJoCo y =
+vertical y (+y is the hole's opening), rotation w about MuJoCo z (counter-clockwise
+positive); MuJoCo z is the thickness direction normal to the plane. Gravity is off (the
+robot compensates). The settings are those of DESIGN.md "Physics notes".
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+
+from vcskill.task import TaskConfig
+
+
+@dataclass(frozen=True)
+class PhysicsConfig:
+    """Solver and controller settings known to work for this task (DESIGN.md)."""
+
+    timestep: float = 1e-3
+    """Simulation substep [s]."""
+    solref: str = "0.002 1"
+    solimp: str = "0.99 0.99 0.001 0.5 2"
+    impratio: float = 10.0
+    solver_iterations: int = 50
+    solver_tolerance: float = 1e-10
+    peg_mass: float = 0.1
+    """Small artificial mass [kg]: the process is quasi-static."""
+    peg_inertia: float = 0.0005
+    """Small artificial rotational inertia about z [kg·m²]. A tenth of DESIGN.md's 0.005: at
+    k_w = 200 the hinge still has ω·dt = 0.63 (stable), and a soft k_w ≤ 5 settles 3× faster."""
+    reference_filter_s: float = 0.005
+    """Time constant of the first-order (filterexact) reference filter [s]."""
+    damping_ratio: float = 1.0
+    """ζ of the joint damping 2ζ√(K·m) + c_min."""
+    min_damping_linear: float = 2.0
+    """c_min for the slide joints [N·s/m], keeps a zero-stiffness DOF from drifting forever."""
+    min_damping_angular: float = 0.02
+    """c_min for the hinge [N·m·s/rad]."""
+    settle_chunk: int = 10
+    """Substeps between checks of the settle criterion."""
+    settle_min_substeps: int = 20
+    """Never stop settling before this (the reference filter needs a few time constants)."""
+    settle_max_substeps: int = 2000
+    """Cap on substeps per control step."""
+    settle_residual_tol: float = 0.5
+    """A step that hits the cap is still accepted when its equilibrium residual is below this
+    [N or N·m] (slow stick-slip creep); above it the step "does not settle" (sim_error)."""
+    settle_speed_linear: float = 1e-4
+    """Settled when every slide speed is below this [m/s] ..."""
+    settle_speed_angular: float = 1e-3
+    """... and the hinge speed below this [rad/s]."""
+
+
+def _f(values) -> str:
+    return " ".join(f"{v:.9g}" for v in values)
+
+
+def build_mjcf(task: TaskConfig, physics: PhysicsConfig) -> str:
+    """The MJCF string; every length from the TaskConfig, converted to metres."""
+    mm = 1e-3
+    d, D = task.peg_width_mm * mm, task.hole_width_mm * mm
+    H, r = task.hole_depth_mm * mm, task.fillet_mm * mm
+    L, t = task.peg_length_mm * mm, task.peg_thickness_mm * mm
+    rho, W = task.edge_radius_mm * mm, task.table_half_width_mm * mm
+    ht = t / 2
+    cc = task.compliance_center_mm * mm
+    floor_thick = 10 * mm
+
+    peg_geoms = [
+        # main body above the fillet band
+        f'<geom name="peg_body" type="box" pos="0 {_f([r + (L - r) / 2])} 0" '
+        f'size="{_f([d / 2, (L - r) / 2, ht])}"/>',
+    ]
+    if r > 0:
+        peg_geoms += [
+            # bottom band, narrower by the fillet radius, closed by two capsules (the fillets)
+            f'<geom name="peg_bottom" type="box" pos="0 {_f([r / 2])} 0" '
+            f'size="{_f([d / 2 - r, r / 2, ht])}"/>',
+            f'<geom name="peg_fillet_left" type="capsule" fromto="{_f([-(d / 2 - r), r, -ht + r])} '
+            f'{_f([-(d / 2 - r), r, ht - r])}" size="{_f([r])}"/>',
+            f'<geom name="peg_fillet_right" type="capsule" fromto="{_f([d / 2 - r, r, -ht + r])} '
+            f'{_f([d / 2 - r, r, ht - r])}" size="{_f([r])}"/>',
+        ]
+
+    hole_geoms = []
+    for side, sign in (("left", -1.0), ("right", 1.0)):
+        inner = sign * D / 2
+        # the wall's top, cut back by the edge radius; the slot extends to the table's edge
+        outer_span = (W - D / 2 - rho) / 2
+        hole_geoms.append(
+            f'<geom name="table_{side}" type="box" pos="{_f([sign * (D / 2 + rho + outer_span), -H / 2, 0])}" '
+            f'size="{_f([outer_span, H / 2, ht * 2])}"/>'
+        )
+        if rho > 0:
+            # inner face below the rounded edge, and the rounded top inner edge itself
+            hole_geoms.append(
+                f'<geom name="wall_{side}" type="box" pos="{_f([inner + sign * rho / 2, -(H + rho) / 2, 0])}" '
+                f'size="{_f([rho / 2, (H - rho) / 2, ht * 2])}"/>'
+            )
+            hole_geoms.append(
+                f'<geom name="edge_{side}" type="capsule" '
+                f'fromto="{_f([inner + sign * rho, -rho, -ht * 2])} {_f([inner + sign * rho, -rho, ht * 2])}" '
+                f'size="{_f([rho])}"/>'
+            )
+    hole_geoms.append(
+        f'<geom name="hole_floor" type="box" pos="{_f([0, -H - floor_thick / 2, 0])}" '
+        f'size="{_f([W, floor_thick / 2, ht * 2])}"/>'
+    )
+
+    return f"""
+<mujoco model="vcskill_peg_in_hole_2d">
+  <compiler angle="radian" autolimits="true"/>
+  <option timestep="{physics.timestep}" integrator="implicitfast" solver="Newton"
+          iterations="{physics.solver_iterations}" tolerance="{physics.solver_tolerance}"
+          cone="elliptic" impratio="{physics.impratio}" gravity="0 0 0"/>
+  <default>
+    <geom solref="{physics.solref}" solimp="{physics.solimp}" margin="0"
+          friction="{task.friction} 0.005 0.0001" condim="3"/>
+  </default>
+  <worldbody>
+    <body name="hole" pos="0 0 0">
+      {"".join(hole_geoms)}
+    </body>
+    <body name="peg" pos="0 0 0">
+      <inertial pos="0 {cc} 0" mass="{physics.peg_mass}"
+                diaginertia="{physics.peg_inertia} {physics.peg_inertia} {physics.peg_inertia}"/>
+      <joint name="x" type="slide" axis="1 0 0"/>
+      <joint name="y" type="slide" axis="0 1 0"/>
+      <joint name="w" type="hinge" axis="0 0 1" pos="0 {cc} 0"/>
+      {"".join(peg_geoms)}
+    </body>
+  </worldbody>
+  <contact>
+    <exclude body1="hole" body2="hole"/>
+  </contact>
+  <actuator>
+    <general name="spring_x" joint="x" dyntype="filterexact" dynprm="{physics.reference_filter_s}"
+             gaintype="fixed" gainprm="0" biastype="affine" biasprm="0 0 0"/>
+    <general name="spring_y" joint="y" dyntype="filterexact" dynprm="{physics.reference_filter_s}"
+             gaintype="fixed" gainprm="0" biastype="affine" biasprm="0 0 0"/>
+    <general name="spring_w" joint="w" dyntype="filterexact" dynprm="{physics.reference_filter_s}"
+             gaintype="fixed" gainprm="0" biastype="affine" biasprm="0 0 0"/>
+  </actuator>
+</mujoco>
+"""
+
+
+def build_model(task: TaskConfig, physics: PhysicsConfig | None = None) -> mujoco.MjModel:
+    """Compile the cell for this task."""
+    return mujoco.MjModel.from_xml_string(build_mjcf(task, physics or PhysicsConfig()))

@@ -1,0 +1,168 @@
+"""The compliant robot: a Cartesian stiffness controller on the MuJoCo peg, settled quasi-statically.
+
+The controller realises the stiffness law of §II.B (eq. 1 without the inertia and damping
+terms, which are negligible in a quasi-static process): the robot's spring exerts
+f = K (x_d − x) on the peg. MuJoCo position-type actuators with ``biastype="affine"``
+apply K·(act − q), where ``act`` is x_d passed through a first-order reference filter;
+joint damping 2ζ√(K·m) + c_min keeps every step critically damped. Each control step runs
+substeps until the peg is at rest (adaptive quasi-static settling, DESIGN.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from vcskill.sim.model import PhysicsConfig, build_model
+from vcskill.task import TaskConfig
+
+
+@dataclass
+class SettleResult:
+    """What one control step did. Arrays are (3,) in DOF order (x, y, w), SI units."""
+
+    pose: np.ndarray
+    """x = [x, y, w] of the compliance frame (the peg tip when compliance_center_mm = 0)."""
+    wrench: np.ndarray
+    """Sensed wrench f = K (x_d − x) at the end of the step."""
+    peak_wrench: np.ndarray
+    """Largest |K (x_d,filtered − x)| per DOF seen during the step."""
+    settled: bool
+    """Speeds fell below the settle thresholds before the cap."""
+    diverged: bool
+    """The simulation produced non-finite or absurd states."""
+    substeps: int
+    residual: float
+    """|K (x_d − x) + contact wrench|_∞ at the end: ≈ 0 when in quasi-static equilibrium."""
+    penetration: float
+    """Deepest contact penetration at the end [m] (0 without contact)."""
+    contact_wrench: np.ndarray
+    """Summed contact (constraint) wrench on the peg in joint coordinates."""
+
+
+class StiffnessRobot:
+    """The MuJoCo cell plus the stiffness controller. Holds x_d, K and the sim state."""
+
+    def __init__(self, task: TaskConfig, physics: PhysicsConfig | None = None):
+        self.task = task
+        self.physics = physics or PhysicsConfig()
+        self.model = build_model(task, self.physics)
+        self.data = mujoco.MjData(self.model)
+        self._hole_body = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "hole")
+        self._peg_body = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "peg")
+        self._mass = np.array([self.physics.peg_mass, self.physics.peg_mass, self._hinge_inertia()])
+        self._min_damping = np.array(
+            [self.physics.min_damping_linear, self.physics.min_damping_linear, self.physics.min_damping_angular]
+        )
+        self._speed_tol = np.array(
+            [self.physics.settle_speed_linear, self.physics.settle_speed_linear, self.physics.settle_speed_angular]
+        )
+        self.reference = np.zeros(3)
+        self.stiffness = np.zeros(3)
+
+    def _hinge_inertia(self) -> float:
+        # inertia about the hinge axis, including the parallel-axis term when the centre is offset
+        return float(self.physics.peg_inertia)
+
+    # --- state ----------------------------------------------------------------
+    @property
+    def pose(self) -> np.ndarray:
+        return self.data.qpos[:3].copy()
+
+    @property
+    def tip_position(self) -> np.ndarray:
+        """World position (x, y) of the centre of the peg's bottom face [m]."""
+        return self.data.xpos[self._peg_body, :2].copy()
+
+    @property
+    def hole_offset(self) -> float:
+        return float(self.model.body_pos[self._hole_body, 0])
+
+    def set_hole_offset(self, offset: float) -> None:
+        """Shift the hole laterally: the robot's unobserved position error (§IV.A)."""
+        self.model.body_pos[self._hole_body, 0] = offset
+        mujoco.mj_forward(self.model, self.data)
+
+    def place(self, pose: np.ndarray, stiffness: np.ndarray) -> None:
+        """Put the peg at rest at ``pose`` with the reference on it (zero force)."""
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[:3] = pose
+        self.data.act[:3] = pose
+        self.data.ctrl[:3] = pose
+        self.reference = np.array(pose, dtype=float)
+        self._set_stiffness(np.asarray(stiffness, dtype=float))
+        mujoco.mj_forward(self.model, self.data)
+
+    def hold(self) -> None:
+        """x_d ← x: the reference jumps to the pose (what a watchdog does); the force drops to 0."""
+        self.reference = self.pose
+        self.data.ctrl[:3] = self.reference
+        self.data.act[:3] = self.reference
+        mujoco.mj_forward(self.model, self.data)
+
+    def _set_stiffness(self, stiffness: np.ndarray) -> None:
+        self.stiffness = stiffness.copy()
+        self.model.actuator_gainprm[:3, 0] = stiffness
+        self.model.actuator_biasprm[:3, 1] = -stiffness
+        # critical damping of the spring on the small artificial mass, plus a floor
+        zeta = self.physics.damping_ratio
+        self.model.dof_damping[:3] = 2.0 * zeta * np.sqrt(stiffness * self._mass) + self._min_damping
+
+    def sensed_wrench(self) -> np.ndarray:
+        """f = K (x_d − x): the wrench the robot's spring exerts on the peg (DESIGN.md sign)."""
+        return self.stiffness * (self.reference - self.pose)
+
+    def contact_wrench(self) -> np.ndarray:
+        """Summed contact wrench on the peg in joint coordinates (x, y, w about the hinge)."""
+        return self.data.qfrc_constraint[:3].copy()
+
+    def penetration(self) -> float:
+        if self.data.ncon == 0:
+            return 0.0
+        dist = self.data.contact.dist[: self.data.ncon]
+        return float(max(0.0, -dist.min()))
+
+    # --- one control step -------------------------------------------------------
+    def step(self, reference: np.ndarray, stiffness: np.ndarray) -> SettleResult:
+        """Move the reference to ``reference`` with ``stiffness`` and settle quasi-statically."""
+        p = self.physics
+        self._set_stiffness(np.asarray(stiffness, dtype=float))
+        self.reference = np.asarray(reference, dtype=float).copy()
+        self.data.ctrl[:3] = self.reference
+        peak = np.abs(self.sensed_wrench())
+        substeps, settled, diverged = 0, False, False
+        while substeps < p.settle_max_substeps:
+            mujoco.mj_step(self.model, self.data, nstep=p.settle_chunk)
+            substeps += p.settle_chunk
+            qpos, qvel = self.data.qpos[:3], self.data.qvel[:3]
+            if not (np.all(np.isfinite(qpos)) and np.all(np.isfinite(qvel))) or np.any(np.abs(qpos[:2]) > 1.0):
+                diverged = True
+                break
+            peak = np.maximum(peak, np.abs(self.stiffness * (self.data.act[:3] - qpos)))
+            if substeps >= p.settle_min_substeps and np.all(np.abs(qvel) < self._speed_tol):
+                # at rest and the reference filter has caught up with x_d
+                if np.all(np.abs(self.data.act[:3] - self.reference) < 1e-3 * self._speed_tol):
+                    settled = True
+                    break
+        wrench = self.sensed_wrench()
+        if diverged:
+            return SettleResult(
+                pose=np.nan_to_num(self.pose), wrench=np.zeros(3), peak_wrench=peak, settled=False,
+                diverged=True, substeps=substeps, residual=np.inf, penetration=0.0,
+                contact_wrench=np.zeros(3),
+            )
+        contact = self.contact_wrench()
+        actuator = self.data.qfrc_actuator[:3]
+        return SettleResult(
+            pose=self.pose,
+            wrench=wrench,
+            peak_wrench=np.maximum(peak, np.abs(wrench)),
+            settled=settled,
+            diverged=False,
+            substeps=substeps,
+            residual=float(np.max(np.abs(actuator + contact))),
+            penetration=self.penetration(),
+            contact_wrench=contact,
+        )

@@ -1,0 +1,252 @@
+"""TaskConfig: the peg-in-hole task of the paper, its limits and reward weights.
+
+Numbers default to the paper: geometry of §IV.A, limits of its parameter table
+(§III.D, "Table I — specific parameters of LBC"), reward weights of eq. (10),
+T = 100 steps. Fields carry their unit in the name when it is not SI; the
+properties return SI arrays (m, rad, N, N·m, N/m, N·m/rad) in DOF order (x, y, w).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+#: Observation layout of eq. (8): name -> slice into the 13-vector.
+OBS_SLICES = {
+    "e": slice(0, 3),
+    "f": slice(3, 6),
+    "df": slice(6, 9),
+    "dx": slice(9, 12),
+    "xi": slice(12, 13),
+}
+OBS_DIM = 13
+ACT_DIM = 6
+
+
+class ConfigError(ValueError):
+    """A configuration field has a value that makes no physical sense."""
+
+    def __init__(self, field_name: str, message: str):
+        super().__init__(f"{field_name}: {message}")
+        self.field_name = field_name
+
+
+@dataclass(frozen=True)
+class TaskConfig:
+    """Geometry, limits and reward of the 2D peg-in-hole task (paper §II, §III, §IV.A)."""
+
+    # --- geometry (§IV.A) ---
+    peg_width_mm: float = 23.00
+    """Peg width d."""
+    hole_width_mm: float = 23.04
+    """Hole width D (0.04 mm clearance with the default peg)."""
+    hole_depth_mm: float = 36.0
+    """Hole depth H; the floor of the hole is this far below the mouth."""
+    fillet_mm: float = 0.5
+    """Radius of the fillet on the peg's two bottom corners."""
+    peg_length_mm: float = 60.0
+    """Peg length along its axis (free in the paper)."""
+    peg_thickness_mm: float = 15.0
+    """Peg thickness normal to the assembly plane (free in the paper)."""
+    edge_radius_mm: float = 0.1
+    """Radius of the rounded top inner edges of the hole (DESIGN.md physics notes)."""
+    table_half_width_mm: float = 120.0
+    """The hole is a slot in a table this wide on each side of the axis."""
+    friction: float = 0.2
+    """Coulomb friction coefficient, steel on steel."""
+    compliance_center_mm: float = 0.0
+    """Height of the compliance centre above the peg tip (0 = tip, DESIGN.md)."""
+
+    # --- limits (paper's parameter table, eq. 3 and 4) ---
+    force_limit_xy_N: float = 40.0
+    """f_x^Lmt = f_y^Lmt."""
+    torque_limit_Nm: float = 5.0
+    """m_w^Lmt."""
+    max_step_xy_mm: float = 1.0
+    """Δx_d^Lmt = Δy_d^Lmt."""
+    max_step_w_deg: float = 2.0
+    """Δw_d^Lmt."""
+    max_stiffness_xy_N_per_m: float = 4000.0
+    """k_x^Lmt = k_y^Lmt."""
+    max_stiffness_w_Nm_per_rad: float = 200.0
+    """k_w^Lmt."""
+
+    # --- reward (eq. 10, 11) and episode ---
+    reward_weights: tuple[float, float, float] = (1.0, 1.0, 0.1)
+    """(w_dis, w_f, w_stf) of eq. (10)."""
+    success_depth_fraction: float = 0.98
+    """ξ above this is success, eq. (11)."""
+    max_steps: int = 100
+    """T, steps per episode before truncation."""
+
+    # --- allowable workspace (pseudo absorbing state, §III.A) ---
+    workspace_lateral_mm: float = 10.0
+    """Tip farther than this from the hole axis leaves the workspace."""
+    workspace_above_mm: float = 10.0
+    """Tip higher than this above the mouth leaves the workspace."""
+    workspace_angle_deg: float = 15.0
+    """|w| beyond this leaves the workspace."""
+
+    # --- starting state ---
+    train_angle_range_deg: float = 3.0
+    """Training tilt e_w ~ U(-a, a) (§IV.B)."""
+    hole_offset_range_mm: float = 0.5
+    """Unobserved lateral hole offset ~ U(-r, r): the robot's position error (§IV.A)."""
+    start_gap_mm: float = 0.3
+    """Height of the peg's lowest point above the mouth at reset."""
+    force_noise_N: float = 0.0
+    """Standard deviation of Gaussian noise on the sensed force (torque noise scales by
+    torque_limit/force_limit)."""
+
+    # --- models ---
+    eta: tuple[float, float, float] = (0.99, 0.99, 0.99)
+    """Clamping probabilities η of the prior, eq. (13)."""
+    max_recoveries_in_a_row: int = 3
+    """After this many LPPR-recovered starts in a row, reset draws a fresh start."""
+
+    extra: dict = field(default_factory=dict, compare=False, repr=False)
+    """Free-form metadata carried with the config (not used by the physics)."""
+
+    def __post_init__(self):
+        positive = [
+            "peg_width_mm", "hole_width_mm", "hole_depth_mm", "peg_length_mm",
+            "peg_thickness_mm", "table_half_width_mm", "force_limit_xy_N",
+            "torque_limit_Nm", "max_step_xy_mm", "max_step_w_deg",
+            "max_stiffness_xy_N_per_m", "max_stiffness_w_Nm_per_rad",
+            "workspace_lateral_mm", "workspace_above_mm", "workspace_angle_deg",
+        ]
+        for name in positive:
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ConfigError(name, f"must be a positive finite number, got {value!r}")
+        non_negative = [
+            "fillet_mm", "edge_radius_mm", "friction", "compliance_center_mm",
+            "train_angle_range_deg", "hole_offset_range_mm", "start_gap_mm", "force_noise_N",
+        ]
+        for name in non_negative:
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ConfigError(name, f"must be a non-negative finite number, got {value!r}")
+        if self.hole_width_mm <= self.peg_width_mm:
+            raise ConfigError(
+                "hole_width_mm",
+                f"hole ({self.hole_width_mm} mm) must be wider than the peg ({self.peg_width_mm} mm)",
+            )
+        if 2 * self.fillet_mm >= self.peg_width_mm:
+            raise ConfigError("fillet_mm", "two fillets must fit across the peg width")
+        if self.peg_length_mm <= self.hole_depth_mm:
+            raise ConfigError("peg_length_mm", "the peg must be longer than the hole is deep")
+        if not 0 < self.success_depth_fraction <= 1:
+            raise ConfigError("success_depth_fraction", "must lie in (0, 1]")
+        if not (isinstance(self.max_steps, int) and self.max_steps > 0):
+            raise ConfigError("max_steps", f"must be a positive integer, got {self.max_steps!r}")
+        if len(self.reward_weights) != 3 or any(w < 0 for w in self.reward_weights):
+            raise ConfigError("reward_weights", "must be three non-negative numbers")
+        if len(self.eta) != 3 or any(not 0 <= x <= 1 for x in self.eta):
+            raise ConfigError("eta", "must be three probabilities in [0, 1]")
+        if self.workspace_angle_deg >= 90:
+            raise ConfigError("workspace_angle_deg", "must be below 90°")
+
+    # --- SI views -----------------------------------------------------------
+    @property
+    def force_limit(self) -> np.ndarray:
+        """f^upperLmt of eq. (4), shape (3,): [N, N, N·m]."""
+        return np.array([self.force_limit_xy_N, self.force_limit_xy_N, self.torque_limit_Nm])
+
+    @property
+    def step_limit(self) -> np.ndarray:
+        """[Δx_d, Δy_d, Δw_d]^Lmt of eq. (3), shape (3,): [m, m, rad]."""
+        return np.array(
+            [self.max_step_xy_mm * 1e-3, self.max_step_xy_mm * 1e-3, math.radians(self.max_step_w_deg)]
+        )
+
+    @property
+    def stiffness_limit(self) -> np.ndarray:
+        """k^Lmt of eq. (3), shape (3,): [N/m, N/m, N·m/rad]."""
+        return np.array(
+            [self.max_stiffness_xy_N_per_m, self.max_stiffness_xy_N_per_m, self.max_stiffness_w_Nm_per_rad]
+        )
+
+    @property
+    def action_low(self) -> np.ndarray:
+        """a^lowerLmt of eq. (3), shape (6,)."""
+        return np.concatenate([-self.step_limit, np.zeros(3)])
+
+    @property
+    def action_high(self) -> np.ndarray:
+        """a^upperLmt of eq. (3), shape (6,)."""
+        return np.concatenate([self.step_limit, self.stiffness_limit])
+
+    @property
+    def deviation_scale(self) -> np.ndarray:
+        """f^Lmt / k^Lmt: the deviation at which the stiffest spring reaches the limit [m, m, rad]."""
+        return self.force_limit / self.stiffness_limit
+
+    @property
+    def obs_scale(self) -> np.ndarray:
+        """Divide a physical observation (8) by this to normalize it, shape (13,)."""
+        return np.concatenate(
+            [self.deviation_scale, self.force_limit, self.force_limit, self.step_limit, [1.0]]
+        )
+
+    @property
+    def hole_depth(self) -> float:
+        """H [m]."""
+        return self.hole_depth_mm * 1e-3
+
+    @property
+    def clearance(self) -> float:
+        """D − d [m]."""
+        return (self.hole_width_mm - self.peg_width_mm) * 1e-3
+
+    def replace(self, **changes) -> TaskConfig:
+        """A copy with some fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def from_dict(cls, values: dict) -> TaskConfig:
+        """Build from a mapping (e.g. a TOML table); unknown keys are an error naming the key."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        for key in values:
+            if key not in known:
+                raise ConfigError(key, "unknown TaskConfig field")
+        converted = dict(values)
+        for key in ("reward_weights", "eta"):
+            if key in converted:
+                converted[key] = tuple(converted[key])
+        return cls(**converted)
+
+    def to_dict(self) -> dict:
+        values = dataclasses.asdict(self)
+        values.pop("extra")
+        return values
+
+
+# --- normalization (paper §III.A: "s and a are normalized") -------------------
+def normalize_obs(obs: np.ndarray, task: TaskConfig) -> np.ndarray:
+    """Physical observation (..., 13) -> normalized."""
+    return np.asarray(obs, dtype=float) / task.obs_scale
+
+
+def denormalize_obs(obs_n: np.ndarray, task: TaskConfig) -> np.ndarray:
+    """Normalized observation (..., 13) -> physical."""
+    return np.asarray(obs_n, dtype=float) * task.obs_scale
+
+
+def normalize_action(action: np.ndarray, task: TaskConfig) -> np.ndarray:
+    """Physical action (..., 6) -> [-1, 1]^6: Δ/Δ^Lmt and 2k/k^Lmt − 1."""
+    action = np.asarray(action, dtype=float)
+    step = action[..., :3] / task.step_limit
+    stiff = 2.0 * action[..., 3:] / task.stiffness_limit - 1.0
+    return np.concatenate([step, stiff], axis=-1)
+
+
+def denormalize_action(action_n: np.ndarray, task: TaskConfig) -> np.ndarray:
+    """[-1, 1]^6 -> physical action (..., 6)."""
+    action_n = np.asarray(action_n, dtype=float)
+    step = action_n[..., :3] * task.step_limit
+    stiff = 0.5 * (action_n[..., 3:] + 1.0) * task.stiffness_limit
+    return np.concatenate([step, stiff], axis=-1)

@@ -1,0 +1,90 @@
+"""Physics of the simulated cell against quasi-static theory (DESIGN.md "Physics notes").
+
+Each test states the numbers it checks in its assertion messages.
+"""
+
+import numpy as np
+import pytest
+
+from vcskill.controllers import PurePushController, RecoveryHeuristic, run_episode
+from vcskill.env import PegInHoleEnv
+from vcskill.task import TaskConfig
+from tests.conftest import physical_step
+
+
+def test_aligned_peg_with_offset_inside_fillet_inserts():
+    env = PegInHoleEnv()
+    for offset in (-0.4, 0.25, 0.4):  # fillet is 0.5 mm
+        r = run_episode(env, PurePushController(env.task, step_mm=1.0), {"angle_deg": 0.0, "offset_mm": offset}, seed=0)
+        assert r["success"] and r["steps"] <= 40, f"offset {offset} mm: success {r['success']} in {r['steps']} steps"
+
+
+def test_tilted_stiff_push_wedges():
+    env = PegInHoleEnv()
+    push = PurePushController(env.task, stiffness=(1000.0, 2000.0, 200.0))
+    r = run_episode(env, push, {"angle_deg": 3.0, "offset_mm": 0.0}, seed=0)
+    assert r["overload"] and not r["success"]
+    assert r["first_overload_depth_mm"] < 5.0, f"wedged at {r['first_overload_depth_mm']:.2f} mm, expected < 5"
+
+
+def test_soft_rotation_self_aligns_at_3_degrees():
+    env = PegInHoleEnv()
+    push = PurePushController(env.task, stiffness=(1000.0, 2000.0, 5.0))
+    for angle in (-3.0, 3.0):
+        r = run_episode(env, push, {"angle_deg": angle, "offset_mm": 0.2}, seed=0)
+        assert r["success"], f"k_w = 5 at {angle}° should self-align and insert"
+
+
+def test_pure_push_cannot_enter_at_6_degrees():
+    # above acos(d/D) ≈ 3.4° the tilted peg bridges the mouth
+    env = PegInHoleEnv()
+    for kw in (5.0, 200.0):
+        r = run_episode(env, PurePushController(env.task, stiffness=(1000.0, 2000.0, kw)),
+                        {"angle_deg": 6.0, "offset_mm": 0.0}, seed=0)
+        assert not r["success"] and r["depth_mm"] < 3.0, f"k_w {kw}: depth {r['depth_mm']:.2f} mm, expected < 3"
+
+
+@pytest.mark.parametrize("angle", [3.0, 6.0, -9.0, 9.0])
+def test_recovery_heuristic_inserts(angle):
+    env = PegInHoleEnv()
+    r = run_episode(env, RecoveryHeuristic(env.task), {"angle_deg": angle, "offset_mm": 0.3}, seed=0)
+    assert r["success"] and not r["overload"], f"{angle}°: success {r['success']}, steps {r['steps']}"
+
+
+def test_free_space_follows_reference(physical_env):
+    env = physical_env
+    env.reset(seed=0, options={"angle_deg": 1.0, "offset_mm": 0.0})
+    robot = env.unwrapped.robot
+    for dx, dy, dw in [(1e-3, 1e-3, 0.02), (-0.5e-3, 0.8e-3, -0.03), (0.2e-3, 0.5e-3, 0.01)]:
+        obs, *_ = physical_step(env, dx, dy, dw, k=(500.0, 800.0, 20.0))
+        np.testing.assert_allclose(robot.pose, robot.reference, atol=5e-6, err_msg="e = 0 in free space (< 5 µm, 0.5 % of a step)")
+        np.testing.assert_allclose(obs[3:6], 0, atol=2e-3, err_msg="f = 0 in free space")
+
+
+def _push_to_floor(env, force_y):
+    """Push the aligned peg onto the hole floor until the spring presses with ``force_y``."""
+    env.reset(seed=0, options={"angle_deg": 0.0, "offset_mm": 0.0})
+    k = (1000.0, 4000.0, 50.0)
+    for _ in range(60):
+        obs, _, terminated, _, info = physical_step(env, dy=-1e-3, k=k)
+        if info["depth_mm"] > 35.9:
+            break
+    robot = env.unwrapped.robot
+    # floor reached: lower the reference (≤ 1 mm a step) until the spring pushes with force_y
+    target = robot.pose[1] - force_y / k[1]
+    for _ in range(20):
+        obs, _, _, _, info = physical_step(env, dy=max(target - robot.reference[1], -1e-3), k=k)
+        if abs(target - robot.reference[1]) < 1e-9:
+            break
+    return obs, info
+
+
+def test_settled_penetration_and_wrench_balance():
+    # success never ends the episode here (ξ > 1 is impossible), so the peg can rest on the floor
+    env = PegInHoleEnv(TaskConfig(success_depth_fraction=1.0), normalized=False)
+    obs, info = _push_to_floor(env, 38.0)
+    assert abs(info["wrench"][1] + 38.0) < 0.5, f"f_y = {info['wrench'][1]:.2f} N, expected −38"
+    assert info["penetration_um"] < 20.0, f"penetration {info['penetration_um']:.1f} µm at 38 N, expected < 20"
+    robot = env.unwrapped.robot
+    balance = robot.sensed_wrench() + robot.contact_wrench()
+    assert np.max(np.abs(balance)) < 0.1, f"|K e + contact wrench| = {np.max(np.abs(balance)):.3f}, expected < 0.1 N"
