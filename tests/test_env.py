@@ -4,10 +4,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
+from tests.conftest import physical_step
 
 import vcskill  # noqa: F401  (registers the env)
 from vcskill.env import PegInHoleEnv
-from tests.conftest import physical_step
 
 
 @pytest.mark.filterwarnings("ignore:.*Box observation space:UserWarning")

@@ -5,11 +5,11 @@ Each test states the numbers it checks in its assertion messages.
 
 import numpy as np
 import pytest
+from tests.conftest import physical_step
 
 from vcskill.controllers import PurePushController, RecoveryHeuristic, run_episode
 from vcskill.env import PegInHoleEnv
 from vcskill.task import TaskConfig
-from tests.conftest import physical_step
 
 
 def test_aligned_peg_with_offset_inside_fillet_inserts():
@@ -24,7 +24,8 @@ def test_tilted_stiff_push_wedges():
     push = PurePushController(env.task, stiffness=(1000.0, 2000.0, 200.0))
     r = run_episode(env, push, {"angle_deg": 3.0, "offset_mm": 0.0}, seed=0)
     assert r["overload"] and not r["success"]
-    assert r["first_overload_depth_mm"] < 5.0, f"wedged at {r['first_overload_depth_mm']:.2f} mm, expected < 5"
+    depth = r["first_overload_depth_mm"]
+    assert depth < 5.0, f"wedged at {depth:.2f} mm, expected < 5"
 
 
 def test_soft_rotation_self_aligns_at_3_degrees():
@@ -57,7 +58,8 @@ def test_free_space_follows_reference(physical_env):
     robot = env.unwrapped.robot
     for dx, dy, dw in [(1e-3, 1e-3, 0.02), (-0.5e-3, 0.8e-3, -0.03), (0.2e-3, 0.5e-3, 0.01)]:
         obs, *_ = physical_step(env, dx, dy, dw, k=(500.0, 800.0, 20.0))
-        np.testing.assert_allclose(robot.pose, robot.reference, atol=5e-6, err_msg="e = 0 in free space (< 5 µm, 0.5 % of a step)")
+        # e = 0 to the settle accuracy (< 5 µm, 0.5 % of a step)
+        np.testing.assert_allclose(robot.pose, robot.reference, atol=5e-6, err_msg="e = 0 in free space")
         np.testing.assert_allclose(obs[3:6], 0, atol=2e-3, err_msg="f = 0 in free space")
 
 

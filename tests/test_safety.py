@@ -3,10 +3,10 @@
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from tests.conftest import physical_step
 
 from vcskill.safety import apply_reduction, lppr, max_potential_energy, reduction_factor
 from vcskill.task import TaskConfig
-from tests.conftest import physical_step
 
 TASK = TaskConfig()
 vec3 = st.lists(st.floats(-1e3, 1e3, allow_nan=False), min_size=3, max_size=3).map(np.array)

@@ -4,7 +4,12 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from vcskill.task import (
-    ConfigError, TaskConfig, denormalize_action, denormalize_obs, normalize_action, normalize_obs,
+    ConfigError,
+    TaskConfig,
+    denormalize_action,
+    denormalize_obs,
+    normalize_action,
+    normalize_obs,
 )
 
 

@@ -24,7 +24,8 @@ def peg_outline(task: TaskConfig, pose_tip: np.ndarray, w: float, n_arc: int = 8
     pts = [(-d / 2, L)]
     for sign in (-1.0, 1.0):
         cx = sign * (d / 2 - r)
-        angles = np.linspace(math.pi, 1.5 * math.pi, n_arc) if sign < 0 else np.linspace(1.5 * math.pi, 2 * math.pi, n_arc)
+        start = math.pi if sign < 0 else 1.5 * math.pi
+        angles = np.linspace(start, start + 0.5 * math.pi, n_arc)
         pts += [(cx + r * math.cos(a), r + r * math.sin(a)) for a in angles]
     pts.append((d / 2, L))
     local = np.array(pts)
