@@ -66,14 +66,14 @@ class TransitionBuffer:
 
     def __init__(self, n: int):
         self.n = check_count(n, "n")
-        self._X = np.zeros((self.n, IN_DIM))
-        self._Y = np.zeros((self.n, OBS_DIM))
+        self._Z = np.zeros((self.n, IN_DIM + OBS_DIM))  # rows [s, a, s'], one array for one covariance
         self._head = 0
         self.count = 0
 
     def push(self, x: np.ndarray, y: np.ndarray) -> None:
-        self._X[self._head] = x
-        self._Y[self._head] = y
+        row = self._Z[self._head]
+        row[:IN_DIM] = x
+        row[IN_DIM:] = y
         self._head = (self._head + 1) % self.n
         self.count = min(self.count + 1, self.n)
 
@@ -82,14 +82,19 @@ class TransitionBuffer:
         self.count = 0
 
     @property
+    def Z(self) -> np.ndarray:
+        """Joint rows [s, a, s'] of the stored transitions, shape (N, 32) (a view)."""
+        return self._Z[: self.count]
+
+    @property
     def X(self) -> np.ndarray:
         """Inputs [s, a] of the stored transitions, shape (N, 19) (a view)."""
-        return self._X[: self.count]
+        return self._Z[: self.count, :IN_DIM]
 
     @property
     def Y(self) -> np.ndarray:
         """Next states of the stored transitions, shape (N, 13) (a view)."""
-        return self._Y[: self.count]
+        return self._Z[: self.count, IN_DIM:]
 
 
 class LinearGaussianFit(LocalModel):
@@ -143,12 +148,13 @@ class LinearGaussianFit(LocalModel):
         self.noise_floor = check_nonneg(noise_floor, "noise_floor", positive=True)
         self.min_dof = check_nonneg(min_dof, "min_dof", positive=True)
         self.fallback_var = check_nonneg(fallback_var, "fallback_var", positive=True)
+        self._ridge_I = self.ridge * np.eye(IN_DIM)
+        self._floor_I = self.noise_floor * np.eye(OBS_DIM)
         self._fit: dict | None = None
 
     # --- LocalModel ------------------------------------------------------------------------
     def update(self, s, a, s_next) -> None:
-        x = np.concatenate([as_vector(s, OBS_DIM, "s"), as_vector(a, ACT_DIM, "a")])
-        self.buffer.push(x, as_vector(s_next, OBS_DIM, "s_next"))
+        self.buffer.push(self._x(s, a), as_vector(s_next, OBS_DIM, "s_next"))
         self._fit = None  # refit lazily on the next query
 
     def reset(self) -> None:
@@ -184,7 +190,8 @@ class LinearGaussianFit(LocalModel):
     def fit(self) -> dict:
         """Query-independent statistics of the buffer (N ≥ 1), cached until the next update.
 
-        Keys: ``N``; ``mu1`` (19,), ``mu2`` (13,); ``Sigma11`` (19, 19) (unregularized, /N);
+        Keys: ``N``; ``mu`` (32,) and ``Sigma`` (32, 32), the joint empirical mean and
+        covariance (/N) of [x, y]; ``mu1`` (19,), ``mu2`` (13,); ``Sigma11`` (19, 19) (unregularized);
         ``G`` = Σ11 + λI (19, 19); ``W`` = Σ21 (Σ11 + λI)⁻¹ (13, 19); ``R`` (13, 13) of eq.
         (12); ``noise`` (13, 13), the BLR noise covariance estimate; ``dof`` = tr of the hat
         matrix (effective number of fitted parameters, intercept included).
@@ -194,24 +201,26 @@ class LinearGaussianFit(LocalModel):
         N = self.buffer.count
         if N == 0:
             raise ValueError("buffer: the linear fit needs at least one transition")
-        X, Y = self.buffer.X, self.buffer.Y
-        mu1, mu2 = X.mean(axis=0), Y.mean(axis=0)
-        Xc, Yc = X - mu1, Y - mu2
-        Sigma11 = Xc.T @ Xc / N
-        Sigma12 = Xc.T @ Yc / N
-        Sigma22 = Yc.T @ Yc / N
-        G = Sigma11 + self.ridge * np.eye(IN_DIM)  # ridge: Σ11 is singular for N ≤ 19
+        Z = self.buffer.Z
+        mu = Z.sum(axis=0) / N
+        Zc = Z - mu
+        Sigma = Zc.T @ Zc / N  # joint empirical covariance of [x, y] (32, 32)
+        Xc, Yc = Zc[:, :IN_DIM], Zc[:, IN_DIM:]
+        Sigma11 = Sigma[:IN_DIM, :IN_DIM]
+        Sigma12 = Sigma[:IN_DIM, IN_DIM:]
+        G = Sigma11 + self._ridge_I  # ridge: Σ11 is singular for N ≤ 19
         # one solve for the slopes and for the hat matrix: G⁻¹ [Σ12 | Xcᵀ]
         sol = np.linalg.solve(G, np.concatenate([Sigma12, Xc.T], axis=1))
         Wt = sol[:, :OBS_DIM]  # (19, 13) = Σ11⁻¹ Σ12
-        R = Sigma22 - Sigma12.T @ Wt  # eq. (12): Σ22 − Σ21 Σ11⁻¹ Σ12
+        R = Sigma[IN_DIM:, IN_DIM:] - Sigma12.T @ Wt  # eq. (12): Σ22 − Σ21 Σ11⁻¹ Σ12
         R = 0.5 * (R + R.T)
         E = Yc - Xc @ Wt  # in-sample residuals (N, 13)
         # hat matrix H = 11ᵀ/N + Xc (XcᵀXc + NλI)⁻¹ Xcᵀ; only its trace (the dof) is needed
-        dof = 1.0 + np.einsum("ij,ji->", Xc, sol[:, OBS_DIM:]) / N
-        noise = E.T @ E / max(N - dof, self.min_dof) + self.noise_floor * np.eye(OBS_DIM)
+        dof = 1.0 + (Xc * sol[:, OBS_DIM:].T).sum() / N
+        noise = E.T @ E / max(N - dof, self.min_dof) + self._floor_I
+        mu1, mu2 = mu[:IN_DIM], mu[IN_DIM:]
         self._fit = {
-            "N": N, "mu1": mu1, "mu2": mu2, "Sigma11": Sigma11, "G": G, "W": Wt.T.copy(),
+            "N": N, "mu": mu, "Sigma": Sigma, "mu1": mu1, "mu2": mu2, "Sigma11": Sigma11, "G": G, "W": Wt.T.copy(),
             "R": R, "noise": 0.5 * (noise + noise.T), "dof": dof,
         }
         return self._fit
@@ -223,7 +232,7 @@ class LinearGaussianFit(LocalModel):
 
     def conditional_cov(self) -> np.ndarray:
         """Eq. (12)'s R = Σ22 − Σ21 (Σ11 + λI)⁻¹ Σ12 plus noise_floor·I, (13, 13) (N ≥ 1)."""
-        return self.fit()["R"] + self.noise_floor * np.eye(OBS_DIM)
+        return self.fit()["R"] + self._floor_I
 
     def predictive_cov(self, s, a) -> np.ndarray:
         """Bayesian-linear-regression predictive covariance of z at (s, a), shape (13, 13).

@@ -1,0 +1,291 @@
+"""Table I: one-step prediction accuracy of the local models (paper §III.C, DESIGN.md protocol).
+
+Transitions are collected from the simulator along trajectories of an exploring controller
+(a mix of the noisy recovery heuristic, noisy constant-stiffness pushes with a random stiffness,
+and random actions). Each model runs online through every episode, predicting s' from (s, a)
+having seen only the earlier transitions of that episode, then being fed the true transition.
+Errors are ‖ŝ' − s'‖₂ in normalized units; the winning rate is the share of tuples on which a
+model has the lowest error of the four paper models (ties split the credit).
+"""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from vcskill.controllers import PurePushController, RecoveryHeuristic
+from vcskill.env import PegInHoleEnv
+from vcskill.models import KalmanLocalModel, LinearGaussianFit, NIWLocalModel, SpringPrior, WeightedAverageModel
+from vcskill.task import TaskConfig
+
+#: The paper's Table I: winning rate, mean error, error std.
+PAPER_TABLE1 = {
+    "Prior": (0.008, 0.1882, 0.1051),
+    "Linear": (0.015, 0.2537, 0.2399),
+    "Average": (0.131, 0.1772, 0.1357),
+    "Kalman filter": (0.846, 0.1513, 0.1014),
+}
+PAPER_MODELS = tuple(PAPER_TABLE1)
+EXPLORATION_NOISE = 0.2  # σ on the normalized action: 10 % of the range, as in training (§IV.B)
+
+
+@dataclass
+class Episode:
+    """One episode of normalized transitions: s (T, 13), a (T, 6), s' (T, 13)."""
+
+    s: np.ndarray
+    a: np.ndarray
+    s_next: np.ndarray
+    controller: str
+
+
+def model_factories(task: TaskConfig, n: int = 5, eta=None) -> dict[str, Callable]:
+    """The four paper models plus the plain 50/50 average, with the fitting buffer n and η."""
+    return {
+        "Prior": lambda: SpringPrior(task, eta=eta, n=n),
+        "Linear": lambda: LinearGaussianFit(n=n),
+        "Average": lambda: NIWLocalModel(task, n=n, eta=eta),
+        "Kalman filter": lambda: KalmanLocalModel(task, n=n, eta=eta),
+        "50/50 average": lambda: WeightedAverageModel(task, n=n, eta=eta, weight=0.5),
+        # KLMF variants that read the paper literally, to show what our two choices buy
+        "KLMF, P = F P Fᵀ": lambda: KalmanLocalModel(task, n=n, eta=eta, p_mode="propagated"),
+        "KLMF, R of (12)": lambda: KalmanLocalModel(task, n=n, eta=eta, r_mode="conditional"),
+    }
+
+
+def collect_episodes(task: TaskConfig, n_tuples: int, seed: int, progress=None) -> list[Episode]:
+    """Roll out the exploring controller until ``n_tuples`` transitions are collected."""
+    env = PegInHoleEnv(task)
+    rng = np.random.default_rng(seed)
+    episodes: list[Episode] = []
+    total = 0
+    obs, info = env.reset(seed=seed)
+    while total < n_tuples:
+        kind = rng.choice(["heuristic", "push", "random"], p=[0.4, 0.4, 0.2])
+        if kind == "heuristic":
+            scripted = RecoveryHeuristic(task)
+        else:
+            stiffness = rng.uniform([200, 500, 1], [4000, 4000, 200])
+            scripted = PurePushController(task, stiffness=tuple(stiffness), step_mm=float(rng.uniform(0.2, 1.0)))
+        s, a, s_next = [], [], []
+        while True:
+            if kind == "random":
+                action = rng.uniform(-1, 1, 6)
+            else:
+                action = env.encode_action(scripted.act(obs, info)) + rng.normal(0, EXPLORATION_NOISE, 6)
+            action = np.clip(action, -1, 1)
+            next_obs, _, terminated, truncated, info = env.step(action)
+            if not info["lppr_active"] and info["sim_error"] is None:
+                s.append(obs)
+                a.append(action)
+                s_next.append(next_obs)
+            obs = next_obs
+            if terminated or truncated or total + len(s) >= n_tuples:
+                break
+        if s:
+            episodes.append(Episode(np.array(s, float), np.array(a, float), np.array(s_next, float), kind))
+            total += len(s)
+            if progress is not None:
+                progress.update(len(s))
+        obs, info = env.reset()
+    return episodes
+
+
+def online_residuals(episodes: list[Episode], factories: dict[str, Callable]) -> tuple[np.ndarray, np.ndarray]:
+    """Residuals ŝ' − s' (N, M, 13) of each model, run online; and the step index within the episode (N,)."""
+    residuals, steps = [], []
+    models = {name: make() for name, make in factories.items()}
+    for episode in episodes:
+        for model in models.values():
+            model.reset()
+        for t, (s, a, s_next) in enumerate(zip(episode.s, episode.a, episode.s_next, strict=True)):
+            row = []
+            for model in models.values():
+                mean, _ = model.predict(s, a)
+                row.append(mean - s_next)
+                model.update(s, a, s_next)
+            residuals.append(row)
+            steps.append(t)
+    return np.array(residuals), np.array(steps)
+
+
+def online_errors(episodes: list[Episode], factories: dict[str, Callable]) -> tuple[np.ndarray, np.ndarray]:
+    """Prediction errors ‖ŝ' − s'‖₂ (N, M) of each model, run online; and the step index (N,)."""
+    residuals, steps = online_residuals(episodes, factories)
+    return np.linalg.norm(residuals, axis=2), steps
+
+
+def component_markdown(residuals: np.ndarray, names: list[str]) -> str:
+    """Mean error norm of each block of eq. (8): which part of the state a model gets wrong."""
+    blocks = {"e": slice(0, 3), "f": slice(3, 6), "Δf": slice(6, 9), "Δx": slice(9, 12), "ξ": slice(12, 13)}
+    lines = ["**Mean error per block of the state (normalized units)**", "",
+             "| model | " + " | ".join(blocks) + " |", "|---|" + "---|" * len(blocks)]
+    for j, name in enumerate(names):
+        cells = " | ".join(f"{np.linalg.norm(residuals[:, j, sl], axis=1).mean():.4f}" for sl in blocks.values())
+        lines.append(f"| {name} | {cells} |")
+    return "\n".join(lines) + "\n"
+
+
+def winning_rates(errors: np.ndarray) -> np.ndarray:
+    """Share of rows on which each column has the lowest error; exact ties split the credit."""
+    best = errors.min(axis=1, keepdims=True)
+    winners = np.isclose(errors, best, rtol=1e-12, atol=1e-15)
+    return (winners / winners.sum(axis=1, keepdims=True)).mean(axis=0)
+
+
+def summarize(errors: np.ndarray, names: list[str]) -> list[dict]:
+    """Table rows: the four paper models compete for the winning rate; extra rows get it 5-way."""
+    paper_cols = [names.index(m) for m in PAPER_MODELS]
+    win4 = winning_rates(errors[:, paper_cols])
+    win_all = winning_rates(errors)
+    rows = []
+    for j, name in enumerate(names):
+        paper = PAPER_TABLE1.get(name, (None, None, None))
+        rows.append({
+            "model": name,
+            "winning_rate": float(win4[paper_cols.index(j)]) if j in paper_cols else None,
+            "winning_rate_all": float(win_all[j]),
+            "mean_error": float(errors[:, j].mean()),
+            "error_std": float(errors[:, j].std()),
+            "median_error": float(np.median(errors[:, j])),
+            "paper_winning_rate": paper[0],
+            "paper_mean_error": paper[1],
+            "paper_error_std": paper[2],
+        })
+    return rows
+
+
+def _fmt(value, digits=4) -> str:
+    return "–" if value is None else f"{value:.{digits}f}"
+
+
+def markdown_table(rows: list[dict], title: str) -> str:
+    lines = [
+        f"**{title}**", "",
+        "| model | winning rate (ours) | mean error (ours) | error std (ours) "
+        "| winning rate (paper) | mean error (paper) | error std (paper) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['model']} | {_fmt(r['winning_rate'], 3)} | {_fmt(r['mean_error'])} | {_fmt(r['error_std'])} "
+            f"| {_fmt(r['paper_winning_rate'], 3)} | {_fmt(r['paper_mean_error'])} | {_fmt(r['paper_error_std'])} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def write_csv(path: Path, rows: list[dict]) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with tmp.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    tmp.replace(path)
+
+
+def write_text(path: Path, text: str) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
+def plot_errors(errors: np.ndarray, names: list[str], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4))
+    top = np.percentile(errors, 99)
+    bins = np.linspace(0, top, 60)
+    for j, name in enumerate(names):
+        left.hist(np.clip(errors[:, j], 0, top), bins=bins, histtype="step", lw=1.5, label=name)
+    left.set_xlabel("‖ŝ' − s'‖₂ (normalized units)")
+    left.set_ylabel("tuples")
+    left.set_title("one-step prediction error")
+    left.legend(fontsize=8)
+    right.boxplot([errors[:, j] for j in range(len(names))], showfliers=False)
+    right.set_xticks(range(1, len(names) + 1), names, rotation=20, fontsize=8)
+    right.set_title("error distribution (whiskers 1.5 IQR, outliers hidden)")
+    fig.tight_layout()
+    tmp = path.with_name(path.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(path)
+
+
+def run_table1(
+    out: Path, n_tuples: int = 1000, seed: int = 0, task: TaskConfig | None = None,
+    ablation: bool = True, tuning_seed_offset: int = 1000, show_progress: bool = True,
+) -> dict:
+    """Collect, evaluate, write table1.csv / table1.md / table1_errors.png (+ the n × η ablation)."""
+    from tqdm import tqdm
+
+    task = task or TaskConfig()
+    out.mkdir(parents=True, exist_ok=True)
+    with tqdm(total=n_tuples, desc="table1: collecting tuples", disable=not show_progress, unit="tuple") as bar:
+        episodes = collect_episodes(task, n_tuples, seed, progress=bar)
+    factories = model_factories(task)
+    names = list(factories)
+    residuals, steps = online_residuals(episodes, factories)
+    errors = np.linalg.norm(residuals, axis=2)
+    rows = summarize(errors, names)
+    full = steps >= 5
+    rows_full = summarize(errors[full], names)
+    write_csv(out / "table1.csv", rows)
+    np.savez_compressed(out / "table1_errors.npz", errors=errors, steps=steps, names=np.array(names))
+    plot_errors(errors, names, out / "table1_errors.png")
+    text = [
+        f"# Table I — prediction performance ({len(errors)} tuples, {len(episodes)} episodes, seed {seed})\n",
+        markdown_table(rows, "All tuples"),
+        markdown_table(rows_full, f"Tuples with a full fitting buffer (step ≥ n = 5 in its episode; {full.sum()})"),
+        "Winning rate: among the four paper models (ties split the credit). The rows below them are extra: "
+        "a plain 50/50 average, and KLMF with eq. (14)'s propagated P or eq. (12)'s R (docs/models.md).\n",
+        component_markdown(residuals, names),
+    ]
+    result = {"rows": rows, "rows_full_buffer": rows_full, "n_tuples": len(errors), "episodes": len(episodes)}
+    if ablation:
+        ablation_rows = run_ablation(task, n_tuples, seed + tuning_seed_offset, show_progress)
+        write_csv(out / "table1_ablation.csv", ablation_rows)
+        text.append(ablation_markdown(ablation_rows, seed + tuning_seed_offset))
+        result["ablation"] = ablation_rows
+    write_text(out / "table1.md", "\n".join(text))
+    return result
+
+
+def run_ablation(task: TaskConfig, n_tuples: int, seed: int, show_progress: bool = True,
+                 ns=(3, 5, 10, 20), etas=(0.9, 0.99, 1.0)) -> list[dict]:
+    """Mean error and winning rate of every model over n × η, on a separate (tuning) seed."""
+    from tqdm import tqdm
+
+    episodes = collect_episodes(task, n_tuples, seed)
+    rows = []
+    for n in tqdm(ns, desc="table1: ablation n × η", disable=not show_progress):
+        for eta in etas:
+            factories = model_factories(task, n=n, eta=(eta, eta, eta))
+            names = list(factories)
+            errors, _ = online_errors(episodes, factories)
+            for r in summarize(errors, names):
+                rows.append({"n": n, "eta": eta, "model": r["model"], "winning_rate": r["winning_rate"],
+                             "mean_error": r["mean_error"], "error_std": r["error_std"]})
+    return rows
+
+
+def ablation_markdown(rows: list[dict], seed: int) -> str:
+    lines = [
+        f"**Ablation over the fitting buffer n and the clamping probability η (tuning seed {seed})**",
+        "",
+        "| n | η | Prior | Linear | Average | Kalman filter | 50/50 average | Kalman winning rate |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    keys = sorted({(r["n"], r["eta"]) for r in rows})
+    for n, eta in keys:
+        cell = {r["model"]: r for r in rows if r["n"] == n and r["eta"] == eta}
+        errs = " | ".join(_fmt(cell[m]["mean_error"]) for m in (*PAPER_MODELS, "50/50 average"))
+
+        lines.append(f"| {n} | {eta} | {errs} | {_fmt(cell['Kalman filter']['winning_rate'], 3)} |")
+    return "\n".join(lines) + "\n\nCells: mean error (normalized units).\n"

@@ -1,0 +1,25 @@
+"""Local dynamics models (DESIGN.md "Models"; docs/models.md): one-step p(s' | s, a).
+
+All work in normalized coordinates, s (13,) in the order of eq. (8), a (6,) in [-1, 1]:
+
+- :class:`SpringPrior` — the clamped-spring prior, eqs. (13, 15, 16);
+- :class:`LinearGaussianFit` — the empirical Gaussian fit over the last n transitions, eq. (12);
+- :class:`KalmanLocalModel` — KLMF, the Kalman fusion of the two, eqs. (14, 17, 18);
+- :class:`NIWLocalModel` — the "Average" baseline, normal-inverse-Wishart fusion (GPS);
+- :class:`WeightedAverageModel` — a fixed weighted average of prior and fit.
+"""
+
+from vcskill.models.base import LocalModel
+from vcskill.models.kalman import KalmanLocalModel
+from vcskill.models.linear import LinearGaussianFit
+from vcskill.models.niw import NIWLocalModel, WeightedAverageModel
+from vcskill.models.prior import SpringPrior
+
+__all__ = [
+    "KalmanLocalModel",
+    "LinearGaussianFit",
+    "LocalModel",
+    "NIWLocalModel",
+    "SpringPrior",
+    "WeightedAverageModel",
+]

@@ -1,0 +1,195 @@
+"""KLMF: Kalman-filter fusion of the spring prior (13–16) with the linear fit (12), eqs. (14, 17, 18).
+
+Prediction stage (14):  ŝ_{t+1|t} = F_t s_t + B_t a_t  (the prior's exact eq. 13 prediction),
+                        P_{t+1|t}  from the prior's recent prediction errors (``p_mode``).
+Measurement:            z_{t+1} of eq. (12), with covariance R_{t+1} (``r_mode``).
+Gain (18):              K_t = P_{t+1|t} (P_{t+1|t} + R_{t+1})⁻¹.
+Posterior (17):         ŝ_{t+1} = ŝ_{t+1|t} + K_t (z_{t+1} − ŝ_{t+1|t}),
+                        P_{t+1} = P_{t+1|t} − K_t P_{t+1|t}.
+
+Choices the paper leaves open (docs/models.md):
+
+* ``p_mode="one_step"`` (default): P_{t+1|t} = the average error covariance of the prior's last
+  n one-step predictions, (1/n) Σ (s_{i+1} − ŝ_{i+1|i})(…)ᵀ + p_floor·I. s_t is observed, so the
+  prior's error is model error — the process-noise term Q that (14) leaves out — and that
+  average is a direct estimate of the covariance of ŝ_{t+1|t}'s error.
+  ``p_mode="propagated"``: eq. (14) literally, P_{t+1|t} = F_t P_{t|t} F_tᵀ (+ p_floor·I) with
+  P_{t|t} that same average. F_t has only 4 non-zero columns (e and ξ), so F P Fᵀ has rank ≤ 4:
+  errors of f, Δf, Δx at t are dropped, and the Δx error of a free (unclamped) step — sign
+  opposite to the e error — is not representable; the gain can then only correct along F's
+  columns.
+* ``r_mode="blr"`` (default): R = the Bayesian-linear-regression predictive covariance of the fit
+  (:meth:`LinearGaussianFit.predictive_cov`): noise estimate with a floor times
+  (1 + 1/N + x̃ᵀ(XcᵀXc + NλI)⁻¹x̃). ``r_mode="conditional"``: eq. (12)'s R (+ noise floor), the
+  residual scatter — ≈ 0 when 5 samples fit 19 parameters exactly, which makes K ≈ I and KLMF ≈
+  Linear.
+* ``P_fixed`` / ``R_fixed``: constant (13, 13) matrices replacing the estimates (ablations, tests).
+* Before the buffer holds ``min_samples`` (default n) transitions the prior alone predicts
+  (``ready`` False until n), as Algorithm 1 refits only when R_fitting is full.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vcskill.models.base import LocalModel
+from vcskill.models.linear import DEFAULT_VAR, LinearGaussianFit, as_vector, check_count
+from vcskill.models.prior import SpringPrior
+from vcskill.task import ACT_DIM, OBS_DIM, TaskConfig
+
+_I = np.eye(OBS_DIM)
+
+
+def _fixed(M, name: str) -> np.ndarray | None:
+    if M is None:
+        return None
+    M = np.asarray(M, dtype=float)
+    if M.shape != (OBS_DIM, OBS_DIM) or not np.isfinite(M).all():
+        raise ValueError(f"{name}: must be a finite ({OBS_DIM}, {OBS_DIM}) matrix")
+    if not np.allclose(M, M.T) or np.linalg.eigvalsh(0.5 * (M + M.T)).min() < 0:
+        raise ValueError(f"{name}: must be symmetric positive semi-definite")
+    return 0.5 * (M + M.T)
+
+
+class KalmanLocalModel(LocalModel):
+    """KLMF (eqs. 12, 14, 17, 18): prior prediction corrected toward the linear fit by K.
+
+    Parameters
+    ----------
+    task, eta:
+        Prior of eq. (13) (η defaults to task.eta).
+    n:
+        FIFO length of R_fitting and of the prior's error memory (paper: 5).
+    ridge, noise_floor:
+        λ and σ²_min of the linear fit (see :class:`LinearGaussianFit`).
+    p_mode:
+        "one_step" (default) or "propagated" (eq. 14 literally) — see the module docstring.
+    r_mode:
+        "blr" (default) or "conditional" (eq. 12's R).
+    p_floor, default_var:
+        Prior error covariance floor and its value before any error was seen
+        (:class:`SpringPrior`).
+    P_fixed, R_fixed:
+        Optional constant P_{t+1|t} / R (13, 13), symmetric PSD, overriding the estimates.
+    min_samples:
+        Transitions needed before fusing (1 ≤ min_samples ≤ n; default n).
+
+    Attributes after each fused ``predict``/``linearize``: ``gain`` K (13, 13) (zeros while the
+    prior alone predicts), ``P_pred`` P_{t+1|t}, ``R`` R_{t+1} (13, 13).
+    """
+
+    def __init__(
+        self,
+        task: TaskConfig,
+        n: int = 5,
+        eta=None,
+        ridge: float = 1e-3,
+        noise_floor: float = 1e-4,
+        p_mode: str = "one_step",
+        r_mode: str = "blr",
+        p_floor: float = 1e-6,
+        default_var: float = DEFAULT_VAR,
+        P_fixed=None,
+        R_fixed=None,
+        min_samples: int | None = None,
+    ):
+        if p_mode not in ("one_step", "propagated"):
+            raise ValueError(f"p_mode: must be 'one_step' or 'propagated', got {p_mode!r}")
+        if r_mode not in ("blr", "conditional"):
+            raise ValueError(f"r_mode: must be 'blr' or 'conditional', got {r_mode!r}")
+        self.prior = SpringPrior(task, eta=eta, n=n, default_var=default_var, p_floor=p_floor)
+        self.linear = LinearGaussianFit(n=n, ridge=ridge, noise_floor=noise_floor, fallback_var=default_var)
+        self.n = self.linear.n
+        self.min_samples = self.n if min_samples is None else check_count(min_samples, "min_samples")
+        if self.min_samples > self.n:
+            raise ValueError(f"min_samples: must be ≤ n = {self.n}, got {self.min_samples}")
+        self.p_mode = p_mode
+        self.r_mode = r_mode
+        self.P_fixed = _fixed(P_fixed, "P_fixed")
+        self.R_fixed = _fixed(R_fixed, "R_fixed")
+        self.gain = np.zeros((OBS_DIM, OBS_DIM))
+        self.P_pred: np.ndarray | None = None
+        self.R: np.ndarray | None = None
+
+    # --- LocalModel ------------------------------------------------------------------------
+    def update(self, s, a, s_next) -> None:
+        self.prior.update(s, a, s_next)  # feeds P (the prior's own error)
+        self.linear.update(s, a, s_next)  # feeds R_fitting for z, R (12)
+
+    def reset(self) -> None:
+        self.prior.reset()
+        self.linear.reset()
+        self.gain = np.zeros((OBS_DIM, OBS_DIM))
+
+    @property
+    def ready(self) -> bool:
+        return self.linear.ready
+
+    @property
+    def fusing(self) -> bool:
+        """True when predictions fuse (buffer ≥ min_samples); otherwise the prior alone."""
+        return self.linear.n_samples >= self.min_samples
+
+    def predict(self, s, a) -> tuple[np.ndarray, np.ndarray]:
+        """Posterior mean ŝ_{t+1} (13,) and covariance P_{t+1} (13, 13) of eq. (17)."""
+        s = as_vector(s, OBS_DIM, "s")
+        a = as_vector(a, ACT_DIM, "a")
+        if not self.fusing:
+            self.gain = np.zeros((OBS_DIM, OBS_DIM))
+            return self.prior.mean(s, a), self.prior.P.copy()
+        mean, cov, _, _ = self._fuse(s, a)
+        return mean, cov
+
+    def linearize(self, s, a) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(A, B, c) of the posterior mean with K held fixed at (s, a).
+
+        ŝ = (I − K)(A_p x + c_p) + K (A_l x + c_l) around x = [s, a], so
+        A = (I − K) A_p + K A_l, B = (I − K) B_p + K B_l, c = ŝ − A s − B a.
+        """
+        s = as_vector(s, OBS_DIM, "s")
+        a = as_vector(a, ACT_DIM, "a")
+        if not self.fusing:
+            self.gain = np.zeros((OBS_DIM, OBS_DIM))
+            return self.prior.linearize(s, a)
+        mean, _, Ap, Bp = self._fuse(s, a)
+        if Ap is None:
+            Ap, Bp, _ = self.prior.linearize(s, a)
+        K = self.gain
+        Al, Bl, _ = self.linear.linearize(s, a)
+        A = Ap + K @ (Al - Ap)
+        B = Bp + K @ (Bl - Bp)
+        return A, B, mean - A @ s - B @ a
+
+    # --- the filter ------------------------------------------------------------------------
+    def _fuse(self, s: np.ndarray, a: np.ndarray):
+        """Eqs. (14, 17, 18) at (s, a); sets gain, P_pred, R.
+
+        Returns (mean (13,), cov (13, 13), A_p, B_p), the prior's Jacobian if it was needed
+        (``p_mode="propagated"``), else (None, None).
+        """
+        prior = self.prior
+        # eq. (14): ŝ_{t+1|t} = F_t s_t + B_t a_t, the prior's exact prediction
+        s_prior = prior.mean(s, a)
+        Ap = Bp = None
+        if self.P_fixed is not None:
+            P = self.P_fixed
+        elif self.p_mode == "one_step":
+            P = prior.P  # average error covariance of the prior's last n one-step predictions
+        else:
+            Ap, Bp, _ = prior.linearize(s, a)  # A_p is F_t (15) in normalized coordinates
+            P = Ap @ prior.P @ Ap.T + prior.p_floor * _I  # eq. (14): P_{t+1|t} = F P_{t|t} Fᵀ
+        x = np.concatenate([s, a])
+        z = self.linear.mean_x(x)  # eq. (12)
+        if self.R_fixed is not None:
+            R = self.R_fixed
+        elif self.r_mode == "blr":
+            R = self.linear.predictive_cov_x(x)
+        else:
+            R = self.linear.conditional_cov()  # eq. (12)'s R
+        # eq. (18): K = P (P + R)⁻¹ = ((P + R)⁻¹ P)ᵀ, P and R symmetric
+        K = np.linalg.solve(P + R, P).T
+        mean = s_prior + K @ (z - s_prior)  # eq. (17)
+        cov = P - K @ P  # eq. (17)
+        cov = 0.5 * (cov + cov.T)  # = P (P + R)⁻¹ R, symmetric in exact arithmetic
+        self.gain, self.P_pred, self.R = K, P, R
+        return mean, cov, Ap, Bp
