@@ -26,7 +26,8 @@ def test_reproduce_table1_writes_files(tmp_path, capsys):
     assert all(float(r["mean_error"]) > 0 for r in rows)
     assert "0.1513" in (tmp_path / "table1.md").read_text()  # the paper's KLMF row stands beside ours
     ablation = list(csv.DictReader((tmp_path / "table1_ablation.csv").open()))
-    assert {(int(r["n"]), float(r["eta"])) for r in ablation} == {(n, e) for n in (3, 5, 10, 20) for e in (0.9, 0.99, 1.0)}
+    grid = {(n, e) for n in (3, 5, 10, 20) for e in (0.9, 0.99, 1.0)}
+    assert {(int(r["n"]), float(r["eta"])) for r in ablation} == grid
 
 
 def test_reproduce_rejects_bad_tuples(capsys):
