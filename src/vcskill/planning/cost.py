@@ -45,17 +45,37 @@ import numpy as np
 
 from vcskill.task import ACT_DIM, OBS_DIM, OBS_SLICES, TaskConfig
 
+_E = OBS_SLICES["e"]  # normalized deviation e/(f^Lmt/k^Lmt), s[0:3]
 _F = OBS_SLICES["f"]  # normalized wrench f/f^Lmt, s[3:6]
 _DY = OBS_SLICES["dx"].start + 1  # normalized Δy/Δy_d^Lmt, s[10]
 _XI = OBS_SLICES["xi"].start  # insertion fraction ξ, s[12]
 _K = slice(3, 6)  # stiffness part of the normalized action
 
 
+def _smax_sq(v: list[float], tau: float) -> tuple[float, list[float]]:
+    """smax_τ(v) and the softmax weights p = softmax(v²/τ), on a short list (no numpy overhead)."""
+    z = [vi * vi for vi in v]
+    z_max = max(z)
+    e = [math.exp((zi - z_max) / tau) for zi in z]  # shifted by the max: no overflow
+    s = sum(e)
+    return z_max + tau * math.log(s), [ei / s for ei in e]
+
+
+def _smax_sq_derivatives(v: list[float], tau: float) -> tuple[float, list[float], list[list[float]]]:
+    """Value, gradient and exact Hessian of smax_τ(v) as lists (see smooth_max_sq_derivatives)."""
+    value, p = _smax_sq(v, tau)
+    pv = [pi * vi for pi, vi in zip(p, v, strict=True)]
+    c = 4.0 / tau
+    N = len(v)
+    hess = [[-c * pv[i] * pv[j] for j in range(N)] for i in range(N)]
+    for i in range(N):
+        hess[i][i] += c * pv[i] * v[i] + 2.0 * p[i]
+    return value, [2.0 * x for x in pv], hess
+
+
 def smooth_max_sq(v: np.ndarray, temperature: float) -> float:
-    """smax_τ(v) = τ log Σ exp(v_i²/τ), the smoothed ‖v‖∞² (0 ≤ error ≤ τ log N); v (N,)."""
-    z = np.square(np.asarray(v, dtype=float))
-    z_max = float(z.max())
-    return z_max + temperature * math.log(float(np.exp((z - z_max) / temperature).sum()))
+    """smax_τ(v) = τ log Σ exp(v_i²/τ), the smoothed ‖v‖∞², v (N,): 0 ≤ smax_τ(v) − ‖v‖∞² ≤ τ log N."""
+    return _smax_sq(np.asarray(v, dtype=float).ravel().tolist(), temperature)[0]
 
 
 def smooth_max_sq_derivatives(v: np.ndarray, temperature: float) -> tuple[float, np.ndarray, np.ndarray]:
@@ -64,22 +84,18 @@ def smooth_max_sq_derivatives(v: np.ndarray, temperature: float) -> tuple[float,
     With p = softmax(v²/τ): ∂/∂v_i = 2 p_i v_i and
     ∂²/∂v_i∂v_j = 2 p_i δ_ij + (4/τ) v_i v_j (p_i δ_ij − p_i p_j)   (PSD).
     """
-    v = np.asarray(v, dtype=float)
-    z = v * v
-    z_max = float(z.max())
-    e = np.exp((z - z_max) / temperature)
-    s = float(e.sum())
-    p = e / s
-    value = z_max + temperature * math.log(s)
-    grad = 2.0 * p * v
-    pv = p * v
-    hess = (4.0 / temperature) * (np.diag(pv * v) - np.outer(pv, pv))
-    hess[np.diag_indices_from(hess)] += 2.0 * p
-    return value, grad, hess
+    value, grad, hess = _smax_sq_derivatives(np.asarray(v, dtype=float).ravel().tolist(), temperature)
+    return value, np.array(grad), np.array(hess)
 
 
-def _sigmoid(y: np.ndarray) -> np.ndarray:
-    return 0.5 * (1.0 + np.tanh(0.5 * y))  # overflow-free logistic
+def _softplus(y: float) -> float:
+    """log(1 + e^y) without overflow."""
+    return max(y, 0.0) + math.log1p(math.exp(-abs(y)))
+
+
+def _sigmoid(y: float) -> float:
+    """1 / (1 + e^−y) without overflow."""
+    return 0.5 * (1.0 + math.tanh(0.5 * y))
 
 
 class TaskCost:
@@ -98,6 +114,8 @@ class TaskCost:
         overload_weight: float = 10.0,
         overload_sharpness: float = 20.0,
         progress_weight: float = 0.0,
+        action_weights=(0.0,) * 6,
+        energy_weight: float = 0.0,
     ):
         for name, value in (
             ("temperature", temperature),
@@ -118,55 +136,80 @@ class TaskCost:
         """β of the softplus hinge (in 1/normalized wrench)."""
         self.progress_weight = float(progress_weight)
         """w_ξ of the optional progress bonus −w_ξ ξ'."""
+        weights = np.asarray(action_weights, dtype=float)
+        if weights.shape != (ACT_DIM,) or not np.all(np.isfinite(weights)) or np.any(weights < 0):
+            raise ValueError(f"action_weights: must be {ACT_DIM} non-negative numbers, got {action_weights!r}")
+        if not (math.isfinite(energy_weight) and energy_weight >= 0):
+            raise ValueError(f"energy_weight: must be a non-negative finite number, got {energy_weight!r}")
+        self.action_weights = weights
+        """w_a: optional trust-region cost Σ w_a,i (a_i − ā_i)² (not in the paper): a local model fitted
+        on 5 transitions says little far from them, so the planner is kept near ``action_center``."""
+        self.action_center = np.zeros(ACT_DIM)
+        """ā (6,), set by the MPC each step (e.g. no increment, the previous stiffness)."""
+        self.energy_weight = float(energy_weight)
+        """w_p: optional cost w_p ‖e'‖² on the predicted normalized deviation — the largest possible
+        potential energy ½ k^Lmt e² of eq. (6) in units of (f^Lmt)²/k^Lmt (not in the paper)."""
 
     @property
     def smoothing_error_bound(self) -> float:
         """Upper bound on (smoothed − exact) of the ∞-norm terms per step: (w_f + w_stf) τ log 3."""
         return (self.w_f + self.w_stf) * self.temperature * math.log(3.0)
 
-    # --- the two stage terms ------------------------------------------------------------
+    # --- the two stage terms (3-vectors as Python floats: numpy overhead dominates at this size) ---
     def action_cost(self, a: np.ndarray) -> float:
         """c_a(a) = w_stf smax_τ((a[3:6] + 1)/2), the stiffness term of eq. (10); a (6,)."""
-        return self.w_stf * smooth_max_sq(0.5 * (a[_K] + 1.0), self.temperature)
+        k01 = [0.5 * (ai + 1.0) for ai in a[_K].tolist()]  # k/k^Lmt
+        d = a - self.action_center
+        return self.w_stf * _smax_sq(k01, self.temperature)[0] + float(self.action_weights @ (d * d))
 
     def state_cost(self, s: np.ndarray) -> float:
-        """c_s(s') = w_dis s'[10] + w_f smax_τ(s'[3:6]) + Σ φ(s'[3:6]) − w_ξ s'[12]; s (13,)."""
-        f = s[_F]
+        """c_s(s') = w_dis s'[10] + w_f smax_τ(s'[3:6]) + Σ_i φ(s'[3+i]) − w_ξ s'[12]; s (13,)."""
+        f = s[_F].tolist()
         beta = self.overload_sharpness
-        overload = float(np.logaddexp(0.0, beta * (f - 1.0)).sum() + np.logaddexp(0.0, -beta * (f + 1.0)).sum())
-        return (
+        overload = sum(_softplus(beta * (fi - 1.0)) + _softplus(-beta * (fi + 1.0)) for fi in f)
+        return float(
             self.w_dis * s[_DY]  # eq. (10), displacement
-            + self.w_f * smooth_max_sq(f, self.temperature)  # eq. (10), force
+            + self.w_f * _smax_sq(f, self.temperature)[0]  # eq. (10), force
             + self.overload_weight / beta * overload  # eq. (11), overload branch (smoothed)
             - self.progress_weight * s[_XI]
+            + self.energy_weight * float(s[_E] @ s[_E])  # eq. (6), largest possible potential energy
         )
 
     def action_cost_derivatives(self, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Gradient (6,) and exact Hessian (6, 6) of ``action_cost``."""
-        _, g, h = smooth_max_sq_derivatives(0.5 * (a[_K] + 1.0), self.temperature)
+        k01 = [0.5 * (ai + 1.0) for ai in a[_K].tolist()]
+        _, g, h = _smax_sq_derivatives(k01, self.temperature)
         grad = np.zeros(ACT_DIM)
         hess = np.zeros((ACT_DIM, ACT_DIM))
-        grad[_K] = 0.5 * self.w_stf * g  # chain rule through k/k^Lmt = (a + 1)/2
-        hess[_K, _K] = 0.25 * self.w_stf * h
+        grad[_K] = g
+        grad[_K] *= 0.5 * self.w_stf  # chain rule through k/k^Lmt = (a + 1)/2
+        hess[_K, _K] = h
+        hess[_K, _K] *= 0.25 * self.w_stf
+        grad += 2.0 * self.action_weights * (a - self.action_center)
+        hess += np.diag(2.0 * self.action_weights)
         return grad, hess
 
     def state_cost_derivatives(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Gradient (13,) and exact Hessian (13, 13) of ``state_cost``."""
-        f = s[_F]
+        f = s[_F].tolist()
         beta = self.overload_sharpness
-        _, g, h = smooth_max_sq_derivatives(f, self.temperature)
-        sig_hi = _sigmoid(beta * (f - 1.0))
-        sig_lo = _sigmoid(-beta * (f + 1.0))
+        w_f = self.w_f
+        w_over = self.overload_weight
+        _, g, h = _smax_sq_derivatives(f, self.temperature)
         grad = np.zeros(OBS_DIM)
         hess = np.zeros((OBS_DIM, OBS_DIM))
-        grad[_F] = self.w_f * g + self.overload_weight * (sig_hi - sig_lo)
+        for i, fi in enumerate(f):
+            sig_hi = _sigmoid(beta * (fi - 1.0))  # φ' = w_over (σ_hi − σ_lo), φ'' = w_over β Σ σ(1 − σ)
+            sig_lo = _sigmoid(-beta * (fi + 1.0))
+            g[i] = w_f * g[i] + w_over * (sig_hi - sig_lo)
+            h[i] = [w_f * hij for hij in h[i]]
+            h[i][i] += w_over * beta * (sig_hi * (1.0 - sig_hi) + sig_lo * (1.0 - sig_lo))
+        grad[_F] = g
         grad[_DY] = self.w_dis
         grad[_XI] = -self.progress_weight
-        h = self.w_f * h
-        h[np.diag_indices_from(h)] += (
-            self.overload_weight * beta * (sig_hi * (1.0 - sig_hi) + sig_lo * (1.0 - sig_lo))
-        )
+        grad[_E] = 2.0 * self.energy_weight * s[_E]
         hess[_F, _F] = h
+        hess[_E, _E] = 2.0 * self.energy_weight * np.eye(3)
         return grad, hess
 
     # --- the ilqg Cost protocol -----------------------------------------------------------

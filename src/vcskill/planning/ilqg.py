@@ -43,8 +43,9 @@ One iteration (docs/planning.md gives the full derivation):
    λ ← max(λ_min, λ·Δ), Δ ← max(Δ·λ_factor, λ_factor); an accepted step decreases
    Δ ← min(Δ/λ_factor, 1/λ_factor), λ ← λ·Δ (0 once below λ_min).
 
-Stops on: small feedforward step (mean_t max_i |k_t,i| / (|u_t,i| + 1) < ``tol_grad`` with
-λ < 1e−5), small accepted cost decrease (< ``tol_fun``), λ > ``reg_max``, or ``max_iter``.
+Stops on: small feedforward step (mean_t max_i |k_t,i| / (|u_t,i| + 1) < ``tol_grad``), small
+expected decrease −(ΔV_1 + ΔV_2) < ``tol_fun`` (both tests only while λ < 1e−5, else k is merely
+damped), small accepted cost decrease (< ``tol_fun``), λ > ``reg_max``, or ``max_iter``.
 
 Interfaces
 ----------
@@ -79,7 +80,7 @@ DEFAULT_ALPHAS = tuple(float(a) for a in 10.0 ** np.linspace(0.0, -3.0, 11))
 CONVERGED_GRADIENT = "converged_gradient"
 """The feedforward step k became negligible (a KKT point of the box-constrained problem)."""
 CONVERGED_COST = "converged_cost"
-"""An accepted step decreased the cost by less than ``tol_fun``."""
+"""An accepted step decreased the cost, or the next full step promises to, by less than ``tol_fun``."""
 MAX_ITER = "max_iter"
 """``max_iter`` iterations ran without meeting a convergence test."""
 REGULARIZATION_LIMIT = "regularization_limit"
@@ -154,10 +155,10 @@ def linear_dynamics(A: np.ndarray, B: np.ndarray, c: np.ndarray | None = None) -
 
 def _as_bounds(value, name: str, H: int, m: int) -> np.ndarray:
     arr = np.asarray(value, dtype=float)
-    if arr.shape == (m,):
+    if arr.shape in ((), (m,)):
         arr = np.broadcast_to(arr, (H, m))
     if arr.shape != (H, m):
-        raise ValueError(f"{name}: expected shape ({m},) or ({H}, {m}), got {arr.shape}")
+        raise ValueError(f"{name}: expected a scalar or shape ({m},) or ({H}, {m}), got {arr.shape}")
     if np.isnan(arr).any():
         raise ValueError(f"{name}: contains NaN")
     return np.ascontiguousarray(arr)
@@ -174,7 +175,7 @@ def ilqg(
     max_iter: int = 50,
     tol_fun: float = 1e-9,
     tol_grad: float = 1e-7,
-    reg_init: float = 1e-6,
+    reg_init: float = 0.0,
     reg_min: float = 1e-6,
     reg_max: float = 1e10,
     reg_factor: float = 1.6,
@@ -184,9 +185,11 @@ def ilqg(
     """Minimize Σ l(x_t, u_t, t) + l_f(x_H) over box-bounded controls (module docstring).
 
     x0: initial state, shape (n,). u_init: initial controls, shape (H, m), H ≥ 1 (clamped into
-    the bounds first). lower, upper: control bounds, shape (m,) or (H, m); ±inf allowed.
+    the bounds first). lower, upper: control bounds, scalar, shape (m,) or (H, m); ±inf allowed.
     max_iter: outer iterations (backward passes); 0 returns the rollout of u_init.
-    tol_fun: stop when an accepted step reduces the cost by less than this (absolute).
+    tol_fun: stop when an accepted step reduces the cost, or the next full step promises to,
+    by less than this (absolute). Near a smooth minimum with curvature h this leaves the controls
+    within about sqrt(2 tol_fun / h) of it; tol_grad is the finer test.
     tol_grad: stop when mean_t max_i |k_t,i| / (|u_t,i| + 1) < tol_grad (and λ < 1e−5).
     reg_init, reg_min, reg_max, reg_factor: λ₀, λ_min, λ_max, λ-factor of the schedule.
     alphas: line-search step sizes, tried in order. z_min: minimum accepted ratio of actual
@@ -287,22 +290,22 @@ def ilqg(
                 A_t = A[t]
                 B_t = B[t]
                 VA = V_xx @ A_t
-                Q_x = l_x[t] + A_t.T @ V_x  # Tassa 2012 eq. (5a)
-                Q_u = l_u[t] + B_t.T @ V_x  # (5b)
-                Q_xx = l_xx[t] + A_t.T @ VA  # (5c)
+                Q_u = l_u[t] + B_t.T @ V_x  # Tassa 2012 eq. (5b)
                 Q_ux = l_ux[t] + B_t.T @ VA  # (5d)
-                Q_uu = l_uu[t] + B_t.T @ V_xx @ B_t  # (5e)
-                Q_uu_reg = Q_uu + lam * eye_m
+                Q_uu = l_uu[t] + B_t.T @ (V_xx @ B_t)  # (5e)
+                Q_uu_reg = Q_uu + lam * eye_m if lam > 0.0 else Q_uu
                 # Box QP, Tassa 2014 eq. (11); warm start from the previous k_t (their §III.B).
                 du_lo = lo[t] - u[t]
                 du_hi = hi[t] - u[t]
-                np.clip(k[t], du_lo, du_hi, out=qp_res)
+                np.minimum(np.maximum(k[t], du_lo, out=qp_res), du_hi, out=qp_res)
                 nfree = mujoco.mju_boxQP(qp_res, qp_R, qp_index, Q_uu_reg, Q_u, du_lo, du_hi)
-                if nfree < 0 or not np.isfinite(qp_res).all():
+                if nfree < 0:
                     ok = False  # Q_uu + λI not PD on the free subspace
                     break
-                k_t = qp_res.copy()
-                K_t = np.zeros((m, n))
+                k_t = k[t]
+                k_t[:] = qp_res
+                K_t = K[t]
+                K_t[:] = 0.0  # clamped rows stay zero
                 if nfree > 0:
                     # Tassa 2014 eq. (14): K_f = −(Q_uu,ff + λI)⁻¹ Q_ux,f with the boxQP's Cholesky
                     # factor (row-major lower triangle in the first nfree² entries of R).
@@ -313,17 +316,21 @@ def ilqg(
                         ok = False
                         break
                     K_t[free] = -sol
-                k[t] = k_t
-                K[t] = K_t
-                # Value update with the unregularized Q_uu, Tassa 2012 eq. (11a-c).
+                # Expected reduction terms and value update with the unregularized Q_uu, Tassa 2012
+                # eq. (11a-c). V at t = 0 is never used (x_0 is fixed), so it is not formed.
                 Quu_k = Q_uu @ k_t
                 dV1 += float(k_t @ Q_u)
                 dV2 += 0.5 * float(k_t @ Quu_k)
-                KT_Qux = K_t.T @ Q_ux
-                V_x = Q_x + K_t.T @ (Quu_k + Q_u) + Q_ux.T @ k_t
-                V_xx = Q_xx + K_t.T @ Q_uu @ K_t + KT_Qux + KT_Qux.T
-                V_xx = 0.5 * (V_xx + V_xx.T)
-            if ok and np.isfinite(V_xx).all():
+                if t > 0:
+                    Q_x = l_x[t] + A_t.T @ V_x  # (5a)
+                    Q_xx = l_xx[t] + A_t.T @ VA  # (5c)
+                    KT_Qux = K_t.T @ Q_ux
+                    V_x = Q_x + K_t.T @ (Quu_k + Q_u) + Q_ux.T @ k_t
+                    V_xx = Q_xx + K_t.T @ Q_uu @ K_t + KT_Qux + KT_Qux.T
+                    V_xx = 0.5 * (V_xx + V_xx.T)
+            # A non-finite Q_u or Q_uu shows up in k, hence in ΔV; a non-finite Q_ux in K is caught
+            # by the forward pass (its rollout is rejected).
+            if ok and np.isfinite(V_xx).all() and np.isfinite(dV1 + dV2):
                 break
             if not increase_reg():
                 status = REGULARIZATION_LIMIT
@@ -332,32 +339,34 @@ def ilqg(
             break
 
         # --- small feedforward step: a KKT point of the box-constrained problem ---
-        g_norm = float(np.mean(np.max(np.abs(k) / (np.abs(u) + 1.0), axis=1)))
-        if g_norm < tol_grad and lam < _REG_FOR_GRADIENT_TEST:
-            status = CONVERGED_GRADIENT
-            break
+        if lam < _REG_FOR_GRADIENT_TEST:
+            g_norm = float((np.abs(k) / (np.abs(u) + 1.0)).max(axis=1).sum()) / H
+            if g_norm < tol_grad:
+                status = CONVERGED_GRADIENT
+                break
+            if -(dV1 + dV2) < tol_fun:
+                # The full step promises less than tol_fun: any measured change would be rounding.
+                status = CONVERGED_COST
+                break
 
         # --- forward pass with backtracking line search ---
         accepted = False
         for alpha in alphas:
             x_new[0] = x0
             J_new = 0.0
-            finite = True
             for t in range(H):
                 u_t = u[t] + alpha * k[t] + K[t] @ (x_new[t] - x[t])
-                np.clip(u_t, lo[t], hi[t], out=u_new[t])  # feedback may leave the box
+                np.minimum(np.maximum(u_t, lo[t], out=u_t), hi[t], out=u_new[t])  # feedback may leave the box
                 x_next, A_new[t], B_new[t] = dynamics(x_new[t], u_new[t])
                 x_new[t + 1] = x_next
                 J_new += cost.running(x_new[t], u_new[t], t)
             J_new += cost.terminal(x_new[H])
-            if not np.isfinite(J_new) or not np.isfinite(x_new).all():
-                finite = False
-            if not finite:
-                continue
-            dcost = J - J_new
-            expected = -alpha * (dV1 + alpha * dV2)
+            dcost = J - J_new  # NaN compares False: a non-finite rollout is never accepted
+            expected = -alpha * (dV1 + alpha * dV2)  # Tassa 2012 §II.E
             z = dcost / expected if expected > 0 else np.sign(dcost)
             if dcost > 0.0 and z > z_min:
+                if not (np.isfinite(x_new).all() and np.isfinite(A_new).all() and np.isfinite(B_new).all()):
+                    continue  # a state the cost ignores, or a Jacobian, blew up
                 accepted = True
                 break
 

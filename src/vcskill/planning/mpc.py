@@ -2,7 +2,9 @@
 
 At every step the planner re-optimizes an H-step action sequence from the current observation
 with box-constrained iLQG (``ilqg.py``) on the task cost −r of eq. (10, 11) (``cost.py``) and
-executes the first action. The paper uses H = 1 ("a one-step iLQG optimizer"). Until the
+executes the first action. The paper uses H = 1 ("a one-step iLQG optimizer"). By default the
+model is linearized once per step at the current observation ("the estimated dynamics model is
+linear but refitted at each time step", §III.B) and iLQG plans on that affine model. Until the
 model's fitting buffer is full (``model.ready`` False) it plans on the analytic prior (DESIGN.md
 "Planning"); Algorithm 1 refits the LocalModel after each stored transition (``observe``) and
 empties R_fitting at the end of each episode (``reset``).
@@ -14,11 +16,13 @@ import numpy as np
 
 from vcskill.models.base import LocalModel
 from vcskill.planning.cost import TaskCost
-from vcskill.planning.ilqg import Cost, Dynamics, ILQGResult, ilqg
+from vcskill.planning.ilqg import Cost, Dynamics, ILQGResult, ilqg, linear_dynamics
 from vcskill.task import ACT_DIM, OBS_DIM, TaskConfig
 
-#: iLQG settings of the MPC: few iterations keep one H = 1 solve well under a millisecond.
-MPC_ILQG_DEFAULTS = {"max_iter": 10, "tol_fun": 1e-7, "tol_grad": 1e-6}
+#: iLQG settings of the MPC. At most 10 iterations bound the latency (one H = 1 solve: ~0.8 ms
+#: median, docs/planning.md); tol_fun = 1e-6 and tol_grad = 1e-4 resolve the action to ~1e-3,
+#: far below the σ = 0.2 exploration noise MGE adds to it (Algorithm 1, eq. 9).
+MPC_ILQG_DEFAULTS = {"max_iter": 10, "tol_fun": 1e-6, "tol_grad": 1e-4}
 
 
 def model_dynamics(model: LocalModel, *, use_predict: bool = False) -> Dynamics:
@@ -51,7 +55,17 @@ class MPCPolicy:
     prior: a LocalModel planned on while ``model.ready`` is False (None: always plan on
     ``model``); it is never updated. cost: defaults to ``TaskCost(task)``. initial_action: the
     first warm start, shape (6,) (default: zeros — half stiffness, no reference motion).
+    action_low, action_high: a tighter normalized box inside [−1, 1]^6 for the planner, shape (6,)
+    (e.g. a minimum stiffness: on the clamped-spring prior (13) the predicted motion does not
+    depend on k, so the cost alone drives k to 0).
     warm_start: start each solve from the previous solution shifted by one step.
+    relinearize: False (default) — linearize the model once per ``act`` at (obs, first
+    warm-start action) and plan on that affine model: the paper's "linear [model] refitted at
+    each time step", one model call per step, and Jacobians exact for the planned model by
+    construction. True — iLQG re-linearizes at every rollout step of every iteration (textbook
+    iLQG on the model's mean, bilinear in k for the prior (13)); only sound when
+    ``model.linearize`` returns the true derivative of the mean (KLMF's holds its gain fixed,
+    which is not: its line searches then stall, docs/planning.md).
     use_predict: see ``model_dynamics``. ilqg_options: passed to ``ilqg``
     (defaults ``MPC_ILQG_DEFAULTS``).
     """
@@ -65,7 +79,10 @@ class MPCPolicy:
         *,
         cost: Cost | None = None,
         initial_action: np.ndarray | None = None,
+        action_low: np.ndarray | None = None,
+        action_high: np.ndarray | None = None,
         warm_start: bool = True,
+        relinearize: bool = False,
         use_predict: bool = False,
         **ilqg_options,
     ):
@@ -83,9 +100,13 @@ class MPCPolicy:
             raise ValueError(f"initial_action: expected {ACT_DIM} finite numbers, got {initial_action!r}")
         self.initial_action = np.clip(initial_action, -1.0, 1.0)
         self.warm_start = warm_start
+        self.relinearize = relinearize
         self.ilqg_options = {**MPC_ILQG_DEFAULTS, **ilqg_options}
-        self.lower = -np.ones(ACT_DIM)  # normalized action box of eq. (3)
-        self.upper = np.ones(ACT_DIM)
+        # Normalized action box of eq. (3), optionally tightened.
+        self.lower = self._box(action_low, -1.0, "action_low")
+        self.upper = self._box(action_high, 1.0, "action_high")
+        if (self.lower > self.upper).any():
+            raise ValueError("action_low: exceeds action_high in some dimension")
         self._model_dynamics = model_dynamics(model, use_predict=use_predict)
         self._prior_dynamics = None if prior is None else model_dynamics(prior, use_predict=use_predict)
         self._plan: np.ndarray | None = None
@@ -94,6 +115,15 @@ class MPCPolicy:
         self.planned_on_prior = False
         """Whether the latest ``act`` planned on the prior."""
 
+    @staticmethod
+    def _box(value, default: float, name: str) -> np.ndarray:
+        if value is None:
+            return np.full(ACT_DIM, default)
+        box = np.asarray(value, dtype=float)
+        if box.shape != (ACT_DIM,) or not (np.abs(box) <= 1.0).all():
+            raise ValueError(f"{name}: expected {ACT_DIM} numbers in [-1, 1], got {value!r}")
+        return box
+
     def _initial_plan(self) -> np.ndarray:
         if self.warm_start and self._plan is not None:
             # Shift the previous solution by one step, repeat its last action (receding horizon).
@@ -101,30 +131,63 @@ class MPCPolicy:
         return np.tile(self.initial_action, (self.horizon, 1))
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        """The first action of the plan from ``obs`` (13,), shape (6,) inside [−1, 1]."""
+        """The first action of the plan from ``obs`` (13,), shape (6,) inside [action_low, action_high]."""
         obs = np.asarray(obs, dtype=float)
         if obs.shape != (OBS_DIM,):
             raise ValueError(f"obs: expected shape ({OBS_DIM},), got {obs.shape}")
         if not np.isfinite(obs).all():
             raise ValueError("obs: contains NaN or inf")
-        self.planned_on_prior = self._prior_dynamics is not None and not self.model.ready
-        dynamics = self._prior_dynamics if self.planned_on_prior else self._model_dynamics
-        result = ilqg(
-            obs, self._initial_plan(), dynamics, self.cost, self.lower, self.upper, **self.ilqg_options
-        )
+        self.planned_on_prior = self.prior is not None and not self.model.ready
+        u_init = self._initial_plan()
+        if self.relinearize:
+            dynamics = self._prior_dynamics if self.planned_on_prior else self._model_dynamics
+        else:
+            planning_model = self.prior if self.planned_on_prior else self.model
+            dynamics = linear_dynamics(*planning_model.linearize(obs, np.clip(u_init[0], self.lower, self.upper)))
+        result = ilqg(obs, u_init, dynamics, self.cost, self.lower, self.upper, **self.ilqg_options)
         self.last_result = result
         self._plan = result.actions
-        return np.clip(result.actions[0], -1.0, 1.0)
+        return np.clip(result.actions[0], self.lower, self.upper)
 
     __call__ = act
 
     def observe(self, s: np.ndarray, a: np.ndarray, s_next: np.ndarray) -> None:
         """Feed one transition (s (13,), a (6,), s_next (13,)) to the model (Algorithm 1)."""
         self.model.update(s, a, s_next)
+        if hasattr(self.cost, "action_center"):
+            # trust region around what was just tried: no increment, the stiffness just used
+            self.cost.action_center[3:] = np.asarray(a, dtype=float)[3:]
 
     def reset(self) -> None:
         """Empty the model's fitting buffer and forget the warm start (end of an episode)."""
         self.model.reset()
+        if hasattr(self.cost, "action_center"):
+            self.cost.action_center[:] = 0.0
+            self.cost.action_center[3:] = self.initial_action[3:]
         self._plan = None
         self.last_result = None
         self.planned_on_prior = False
+
+
+#: The MPC settings MGE explores with (docs/planning.md, "Exploration settings"). Tuned on
+#: closed-loop trials with seeds 100-104, not on the evaluation seeds.
+EXPLORATION_STIFFNESS_FLOOR = (0.05, 0.25, 0.025)
+"""Least k/k^Lmt per DOF the planner may choose. Under the clamped-spring prior (13) the predicted
+motion does not depend on k, so the cost alone drives k to 0, where the robot cannot move."""
+EXPLORATION_ACTION_WEIGHTS = (0.2, 0.0, 0.2, 0.5, 0.5, 0.5)
+"""Trust-region weights on (Δx_d, Δy_d, Δw_d) around 0 and on k around the last stiffness."""
+EXPLORATION_ENERGY_WEIGHT = 0.1
+"""Weight of the predicted largest possible potential energy (eq. 6) in the cost."""
+EXPLORATION_INITIAL_ACTION = (0.0, 0.0, 0.0, -0.8, -0.5, -0.95)
+"""First warm start and trust-region centre: a soft lateral and rotational, moderate vertical spring."""
+
+
+def exploration_mpc(task: TaskConfig, model: LocalModel | None = None, horizon: int = 1, **options) -> MPCPolicy:
+    """π^MPC as MGE uses it: one-step iLQG on KLMF (n = 5), the prior while R_fitting fills."""
+    from vcskill.models import KalmanLocalModel, SpringPrior
+
+    floor = np.asarray(EXPLORATION_STIFFNESS_FLOOR, dtype=float)
+    low = np.concatenate([-np.ones(3), 2.0 * floor - 1.0])
+    cost = TaskCost(task, action_weights=EXPLORATION_ACTION_WEIGHTS, energy_weight=EXPLORATION_ENERGY_WEIGHT)
+    options = {"action_low": low, "cost": cost, "initial_action": np.array(EXPLORATION_INITIAL_ACTION)} | options
+    return MPCPolicy(model or KalmanLocalModel(task, n=5), task, horizon=horizon, prior=SpringPrior(task), **options)

@@ -1,0 +1,36 @@
+"""The exploration MPC (one-step iLQG on KLMF), with no learning, in the simulator."""
+
+import numpy as np
+import pytest
+
+from vcskill.env import PegInHoleEnv
+from vcskill.experiments.baselines import baseline_controller
+from vcskill.experiments.robustness import Start, run_trial
+
+
+@pytest.mark.parametrize("offset_mm", [-0.3, 0.2])
+def test_mpc_inserts_aligned_peg(offset_mm):
+    env = PegInHoleEnv()
+    act, reset = baseline_controller("pure MPC (KLMF)", env)
+    result = run_trial(env, act, Start(0.0, offset_mm), reset)
+    assert result["success"], f"0°, offset {offset_mm} mm: {result['outcome']} at {result['depth_mm']:.1f} mm"
+    # the planner stays inside its own box: the stiffness floor keeps the robot able to move
+    assert max(result["peak_wrench"][:2]) < env.task.force_limit_xy_N
+
+
+def test_mpc_actions_inside_bounds_and_stiffness_floor():
+    from vcskill.planning import exploration_mpc
+    from vcskill.planning.mpc import EXPLORATION_STIFFNESS_FLOOR
+
+    env = PegInHoleEnv()
+    mpc = exploration_mpc(env.task)
+    obs, _ = env.reset(seed=3)
+    for _ in range(15):
+        action = mpc.act(obs)
+        assert np.all(action >= -1) and np.all(action <= 1)
+        assert np.all((action[3:] + 1) / 2 >= np.array(EXPLORATION_STIFFNESS_FLOOR) - 1e-9)
+        next_obs, _, terminated, truncated, _ = env.step(action)
+        mpc.observe(obs, action, next_obs)
+        obs = next_obs
+        if terminated or truncated:
+            break
