@@ -61,7 +61,10 @@ class PegInHoleEnv(gym.Env):
         on_overload: str = "recover",
         render_mode: str | None = None,
         physics: PhysicsConfig | None = None,
+        dtype=np.float32,
     ):
+        """``dtype``: of observations and the action box; float32 suits SB3, float64 keeps a robot
+        server's wire exact (no rounding of the limits or of the state)."""
         if on_overload not in ON_OVERLOAD_MODES:
             raise ValueError(f"on_overload must be one of {ON_OVERLOAD_MODES}, got {on_overload!r}")
         if render_mode not in (None, *self.metadata["render_modes"]):
@@ -71,14 +74,15 @@ class PegInHoleEnv(gym.Env):
         self.on_overload = on_overload
         self.render_mode = render_mode
         self.robot = StiffnessRobot(self.task, physics)
+        self.dtype = np.dtype(dtype)
 
         if normalized:
-            self.action_space = spaces.Box(-1.0, 1.0, shape=(ACT_DIM,), dtype=np.float32)
+            self.action_space = spaces.Box(-1.0, 1.0, shape=(ACT_DIM,), dtype=self.dtype)
         else:
             self.action_space = spaces.Box(
-                self.task.action_low.astype(np.float32), self.task.action_high.astype(np.float32), dtype=np.float32
+                self.task.action_low.astype(self.dtype), self.task.action_high.astype(self.dtype), dtype=self.dtype
             )
-        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(OBS_DIM,), dtype=np.float32)
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(OBS_DIM,), dtype=self.dtype)
 
         self.lppr_events: deque[dict] = deque(maxlen=100_000)
         """Every LPPR event: wrench before, after recovery, and after the next step (Fig. 5)."""
@@ -96,7 +100,7 @@ class PegInHoleEnv(gym.Env):
         """A physical action (6,) in this env's action space (normalized or not)."""
         physical_action = np.asarray(physical_action, dtype=float)
         return (normalize_action(physical_action, self.task) if self.normalized else physical_action).astype(
-            np.float32
+            self.dtype
         )
 
     def decode_action(self, action) -> tuple[np.ndarray, bool]:
@@ -155,7 +159,7 @@ class PegInHoleEnv(gym.Env):
 
     def _emit(self, obs_physical: np.ndarray) -> np.ndarray:
         obs = normalize_obs(obs_physical, self.task) if self.normalized else obs_physical
-        return obs.astype(np.float32)
+        return obs.astype(self.dtype)
 
     # --- reset ------------------------------------------------------------------
     def _fresh_start(self, options: dict) -> dict:

@@ -1,0 +1,83 @@
+"""Serve the MuJoCo peg-in-hole robot over the vcskill robot socket protocol (docs/protocol.md).
+
+A learner connects with `vcskill train --robot tcp://HOST:PORT` or
+`gymnasium.make("vcskill/PegInHole2D-v0", robot="tcp://HOST:PORT")`. The server clips actions to
+the limits of eq. (3), applies LPPR on overload, and holds the robot (x_d <- x) when no command
+arrives within --timeout seconds. One learner at a time.
+
+Safe by default: it binds to 127.0.0.1. Binding to any other address is refused unless a token
+is set (--token, or $VCSKILL_ROBOT_TOKEN, which keeps it out of the process list); the learner
+then passes the same token. The token authenticates, it does not encrypt: outside a trusted
+network, tunnel the port (e.g. ssh -L).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import sys
+import tomllib
+from pathlib import Path
+
+from vcskill.bridge.protocol import DEFAULT_PORT, DEFAULT_WATCHDOG_S, MAX_MESSAGE_BYTES, TOKEN_ENV_VAR
+from vcskill.env import ON_OVERLOAD_MODES
+from vcskill.task import TaskConfig
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--host", default="127.0.0.1",
+                        help="address to bind (default 127.0.0.1; anything else requires a token)")
+    parser.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"TCP port (default {DEFAULT_PORT}; 0 = any)")
+    parser.add_argument("--token", default=None,
+                        help=f"shared secret the learner must send in its hello (default ${TOKEN_ENV_VAR})")
+    parser.add_argument("--timeout", type=float, default=DEFAULT_WATCHDOG_S,
+                        help=f"watchdog: hold the robot after this many seconds without a command "
+                             f"(default {DEFAULT_WATCHDOG_S:g})")
+    parser.add_argument("--idle-timeout", type=float, default=300.0,
+                        help="close a learner's connection after this many seconds without a request (default 300)")
+    parser.add_argument("--on-overload", choices=ON_OVERLOAD_MODES, default="recover",
+                        help="what follows an overload: end the episode and recover on reset, or continue "
+                             "with LPPR in the next step (default recover)")
+    parser.add_argument("--task", type=Path, default=None, metavar="TOML",
+                        help="TOML file of TaskConfig fields (geometry, limits, friction ...); default: the paper's")
+    parser.add_argument("--max-message-bytes", type=int, default=MAX_MESSAGE_BYTES,
+                        help=f"longest accepted request line (default {MAX_MESSAGE_BYTES})")
+    parser.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"],
+                        help="logging verbosity (default INFO)")
+
+
+def load_task(path: Path | None) -> TaskConfig:
+    if path is None:
+        return TaskConfig()
+    try:
+        values = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"--task {path}: not valid TOML: {exc}") from None
+    return TaskConfig.from_dict(values.get("task", values))
+
+
+def run(args: argparse.Namespace) -> int:
+    from vcskill.bridge.server import SimServer
+
+    logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    token = args.token if args.token is not None else os.environ.get(TOKEN_ENV_VAR) or None
+    server = SimServer(
+        host=args.host, port=args.port, token=token, timeout=args.timeout, idle_timeout=args.idle_timeout,
+        max_message_bytes=args.max_message_bytes, task=load_task(args.task), on_overload=args.on_overload,
+    )
+    try:
+        server.start()
+    except OSError as exc:
+        print(f"vcskill serve-sim: error: cannot listen on {args.host}:{args.port}: {exc.strerror or exc}",
+              file=sys.stderr)
+        server.shutdown()
+        return 1
+    print(f"vcskill serve-sim: serving the simulated robot on {server.url} "
+          f"(watchdog {args.timeout:g} s{', token required' if token else ''}); Ctrl-C to stop", flush=True)
+    try:
+        server.serve_forever()
+    except KeyboardInterrupt:
+        server.shutdown()
+        print("vcskill serve-sim: stopped", file=sys.stderr)
+    return 0
