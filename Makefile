@@ -13,8 +13,10 @@ $(STAMP): pyproject.toml constraints.txt
 	$(PY) -m pip install -q -c constraints.txt -e '.[dev]'
 	touch $(STAMP)
 
+# a fresh run each time: `vcskill train` never overwrites a run folder
 demo: $(STAMP)
-	$(VENV)/bin/vcskill train --method mge --episodes 60 --seed 0 --out runs/demo
+	rm -rf runs/demo
+	$(VENV)/bin/vcskill train --method mge --episodes 110 --seed 0 --eval-every 5 --out runs/demo
 
 test: $(STAMP)
 	$(PY) -m pytest

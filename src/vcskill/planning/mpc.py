@@ -190,4 +190,5 @@ def exploration_mpc(task: TaskConfig, model: LocalModel | None = None, horizon: 
     low = np.concatenate([-np.ones(3), 2.0 * floor - 1.0])
     cost = TaskCost(task, action_weights=EXPLORATION_ACTION_WEIGHTS, energy_weight=EXPLORATION_ENERGY_WEIGHT)
     options = {"action_low": low, "cost": cost, "initial_action": np.array(EXPLORATION_INITIAL_ACTION)} | options
-    return MPCPolicy(model or KalmanLocalModel(task, n=5), task, horizon=horizon, prior=SpringPrior(task), **options)
+    model = model if model is not None else KalmanLocalModel(task, n=5)
+    return MPCPolicy(model, task, horizon=horizon, prior=SpringPrior(task), **options)

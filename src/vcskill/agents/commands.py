@@ -1,0 +1,107 @@
+"""Train an insertion policy: DDPG, DDPG-MGE (Algorithm 1), DDPG-ImR, TD3, SAC and their MGE/ImR variants.
+
+Writes into --out DIR: config.toml, episodes.csv (one row per episode: return, length, success,
+overloads, LPPR events, action source ...), tensorboard/, checkpoints/ (every K episodes, atomic),
+and at the end policy.zip (SB3, with the run's config), learning_curve.png, lppr_events.json and
+summary.json. An interrupted run continues with --resume DIR to the same result as an
+uninterrupted one.
+
+examples:
+  vcskill train --method mge --episodes 110 --seed 0 --out runs/mge-0
+  vcskill train --config sweep.toml --seed 3 --out runs/ddpg-3
+  vcskill train --resume runs/mge-0
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from vcskill.agents.config import METHODS
+
+#: TrainConfig fields settable from the command line: flag dest -> field
+_OVERRIDES = {"method": "method", "episodes": "episodes", "seed": "seed", "eval_every": "eval_every",
+              "checkpoint_every": "checkpoint_every", "mge_episodes": "mge_episodes"}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--method", choices=list(METHODS), help="learning method (default: from --config)")
+    parser.add_argument("--episodes", type=int, metavar="M", help="training episodes (paper: 110)")
+    parser.add_argument("--seed", type=int, metavar="S", help="random seed (default 0)")
+    parser.add_argument("--out", metavar="DIR", help="new (or empty) folder for the run")
+    parser.add_argument("--config", metavar="FILE.toml", help="TrainConfig fields; a [task] table for the task")
+    parser.add_argument("--resume", metavar="DIR", help="continue the run in DIR (--episodes may extend it)")
+    parser.add_argument("--eval-every", type=int, metavar="N", help="deterministic evaluation every N episodes (0 off)")
+    parser.add_argument("--checkpoint-every", type=int, metavar="K", help="checkpoint every K episodes (default 10)")
+    parser.add_argument("--mge-episodes", type=int, metavar="I", help="episodes driven by the MPC (MGE; default 10)")
+    parser.add_argument("--no-tensorboard", action="store_true", help="do not write TensorBoard events")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    from vcskill.cli import UsageError
+
+    if args.resume:
+        given = [f"--{name.replace('_', '-')}" for name in ("method", "seed", "out", "config", "eval_every",
+                                                             "checkpoint_every", "mge_episodes")
+                 if getattr(args, name) is not None] + (["--no-tensorboard"] if args.no_tensorboard else [])
+        if given:
+            raise UsageError(f"--resume continues a run with its own config; only --episodes may be given "
+                             f"(got {' '.join(given)})")
+        from vcskill.agents.training import resume
+
+        result = _guard(lambda: resume(args.resume, episodes=args.episodes, progress=not args.quiet), args.resume)
+    else:
+        if not args.out:
+            raise UsageError("--out DIR is required (or --resume DIR)")
+        config = _config_from(args, UsageError)
+        from vcskill.agents.training import train
+
+        result = _guard(lambda: train(config, args.out, progress=not args.quiet), args.out)
+    _report(result)
+    return 0
+
+
+def _config_from(args, usage_error):
+    from vcskill.agents.config import TrainConfig, load_config
+
+    overrides = {field: getattr(args, dest) for dest, field in _OVERRIDES.items() if getattr(args, dest) is not None}
+    if args.no_tensorboard:
+        overrides["tensorboard"] = False
+    if args.config:
+        return load_config(args.config, **overrides)
+    if "method" not in overrides:
+        raise usage_error("--method is required (or a --config file that sets method)")
+    return TrainConfig(**overrides)
+
+
+def _guard(job, run_dir):
+    try:
+        return job()
+    except KeyboardInterrupt:
+        print(f"vcskill train: interrupted; continue from the latest checkpoint with: "
+              f"vcskill train --resume {run_dir}", file=sys.stderr)
+        raise
+
+
+def _report(result) -> None:
+    config, out = result.config, result.out_dir
+    records = result.records
+    steps = records[-1].total_steps if records else 0
+    rolling = result.episodes_to_90_rolling
+    print(f"vcskill train: {config.method}, seed {config.seed}: {len(records)} episodes, {steps} steps, "
+          f"{sum(r.success for r in records)} successes, {sum(r.overloads for r in records)} overloads; "
+          f"90 % rolling success (window 10) {'at episode ' + str(rolling) if rolling else 'not reached'}; "
+          f"{result.wall_time_s:.0f} s")
+    if result.episodes_to_90_eval is not None or config.eval_every:
+        ev = result.episodes_to_90_eval
+        print(f"  deterministic evaluation: 90 % {'at episode ' + str(ev) if ev else 'not reached'}")
+    if result.policy_path:
+        print(f"  policy:          {result.policy_path}")
+    print(f"  log:             {result.log_path}")
+    if result.curve_path:
+        print(f"  learning curve:  {result.curve_path}")
+    if config.tensorboard:
+        print(f"  tensorboard:     tensorboard --logdir {out / 'tensorboard'}")
+    if result.policy_path:
+        print(f"  evaluate:        vcskill evaluate {out} --angles 0:9 --trials 10")

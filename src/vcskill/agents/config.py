@@ -1,0 +1,291 @@
+"""TrainConfig: everything that defines a training run, validated, loadable from TOML.
+
+Defaults are the paper's (§IV.A): 2×64 actor and critic, Adam 3e−4 (actor) / 1e−4 (critic),
+replay 9000, minibatch 100, Gaussian exploration noise σ = 10 % of the action range (0.2 on the
+normalized [−1, 1] actions), one gradient step per env step, KLMF buffer n = 5, one-step MPC,
+I = 10 MGE episodes, 110 episodes. A TOML file holds the same keys at top level and the task in
+a ``[task]`` table (``vcskill.task.TaskConfig`` fields); an unknown key or a bad value raises
+``ConfigError`` naming the field (``"episodes"``, ``"task.friction"``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from vcskill.task import ConfigError, TaskConfig
+
+#: method name -> (base algorithm, acceleration mechanism or None)
+METHODS: dict[str, tuple[str, str | None]] = {
+    "ddpg": ("ddpg", None),
+    "mge": ("ddpg", "mge"),
+    "imr": ("ddpg", "imr"),
+    "td3": ("td3", None),
+    "sac": ("sac", None),
+    "mge-td3": ("td3", "mge"),
+    "mge-sac": ("sac", "mge"),
+    "imr-td3": ("td3", "imr"),
+    "imr-sac": ("sac", "imr"),
+}
+ON_OVERLOAD = ("recover", "continue")
+MPC_SETTINGS = ("exploration", "paper")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run of Algorithm 1 (or a baseline). SB3 defaults where the paper is silent."""
+
+    method: str = "mge"
+    """One of METHODS: ddpg, mge, imr, td3, sac, mge-td3, mge-sac, imr-td3, imr-sac."""
+    episodes: int = 110
+    """M, training episodes (paper Fig. 4: 110)."""
+    seed: int = 0
+    """Seeds torch, numpy, the env and the exploration noise."""
+
+    # --- the learner (§IV.A) ---
+    net_arch: tuple[int, ...] = (64, 64)
+    """Hidden layers of the actor and of the critic."""
+    actor_learning_rate: float = 3e-4
+    """Adam learning rate of the actor (also SAC's entropy coefficient)."""
+    critic_learning_rate: float = 1e-4
+    """Adam learning rate of the critic(s)."""
+    buffer_size: int = 9000
+    """b, capacity of the FIFO replay buffer R_DDPG."""
+    batch_size: int = 100
+    """Minibatch size."""
+    gamma: float = 0.99
+    """Discount factor (SB3 default; the paper does not give it)."""
+    tau: float = 0.005
+    """Polyak coefficient of the target networks (SB3 default)."""
+    gradient_steps: int = 1
+    """Gradient steps per env step."""
+    train_starts: int = 1
+    """Stored transitions before the first gradient step ("updated every step from the start")."""
+    noise_sigma: float = 0.2
+    """Std of the Gaussian exploration noise on the normalized action (10 % of the range [−1, 1])."""
+
+    # --- MGE (Algorithm 1) ---
+    mge_episodes: int = 10
+    """I: the first I episodes act with the MPC on KLMF (+ the same noise)."""
+    model_n: int = 5
+    """n, FIFO length of R_fitting (KLMF)."""
+    mpc_horizon: int = 1
+    """H of the iLQG MPC (paper: one step)."""
+    mpc_settings: str = "exploration"
+    """'exploration': the planner of ``vcskill.planning.exploration_mpc`` (stiffness floor, trust region,
+    eq. (6) energy term; docs/planning.md); 'paper': the bare cost −r of eq. (10, 11) with the stiffness
+    floor ``mpc_min_stiffness`` (0 = the paper's box)."""
+    mpc_min_stiffness: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """With mpc_settings = 'paper': lower bound (k_x [N/m], k_y [N/m], k_w [N·m/rad]) of the MPC's stiffness (paper: none, i.e. 0).
+    On the clamped-spring prior (13) the predicted motion does not depend on k, so the planner
+    drives k to 0 and the deviation e grows (docs/planning.md); a floor keeps force feedback."""
+
+    # --- ImR (Gu et al. 2016) ---
+    imr_rollout_length: int = 5
+    """l, steps of each synthetic rollout under KLMF (Gu et al.: 5-10)."""
+    imr_rollouts_per_step: int = 1
+    """Synthetic rollouts generated after each stored real transition."""
+    imr_ratio: float = 0.5
+    """Share of synthetic transitions in every minibatch, in [0, 1)."""
+    imr_buffer_size: int = 1000
+    """Capacity of the FIFO synthetic buffer (small: keeps imagination near the current policy)."""
+    imr_start_window: int = 5
+    """Rollouts start from one of the last this-many real states of the episode."""
+
+    # --- environment ---
+    on_overload: str = "recover"
+    """PegInHoleEnv overload mode: 'recover' (LPPR at the next reset) or 'continue'."""
+    task: TaskConfig = field(default_factory=TaskConfig)
+    """The peg-in-hole task."""
+
+    # --- bookkeeping ---
+    eval_every: int = 0
+    """Deterministic evaluation every this many episodes on fixed starts (0 = off; DESIGN: 5)."""
+    eval_starts: int = 10
+    """Fixed starts (tilt, offset) from the training range per evaluation."""
+    checkpoint_every: int = 10
+    """K: write a checkpoint every K episodes (and at the end)."""
+    tensorboard: bool = True
+    """Write TensorBoard events through SB3's logger."""
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise ConfigError("method", f"unknown method {self.method!r}; choose one of {', '.join(METHODS)}")
+        _integer(self, "episodes", 1)
+        _integer(self, "seed", 0)
+        if not (isinstance(self.net_arch, tuple) and self.net_arch
+                and all(isinstance(n, int) and not isinstance(n, bool) and n > 0 for n in self.net_arch)):
+            raise ConfigError("net_arch", f"must be a non-empty list of positive integers, got {self.net_arch!r}")
+        for name in ("actor_learning_rate", "critic_learning_rate", "tau"):
+            _number(self, name, low=0.0, low_open=True, high=1.0)
+        _number(self, "gamma", low=0.0, high=1.0)
+        _number(self, "noise_sigma", low=0.0)
+        _number(self, "imr_ratio", low=0.0, high=1.0, high_open=True)
+        for name in ("buffer_size", "batch_size", "gradient_steps", "train_starts", "model_n", "mpc_horizon",
+                     "imr_rollout_length", "imr_buffer_size", "imr_start_window", "eval_starts", "checkpoint_every"):
+            _integer(self, name, 1)
+        for name in ("mge_episodes", "imr_rollouts_per_step", "eval_every"):
+            _integer(self, name, 0)
+        k_max = self.task.stiffness_limit if isinstance(self.task, TaskConfig) else None
+        if not (isinstance(self.mpc_min_stiffness, tuple) and len(self.mpc_min_stiffness) == 3
+                and all(isinstance(k, (int, float)) and not isinstance(k, bool) and math.isfinite(k) and k >= 0
+                        for k in self.mpc_min_stiffness)
+                and (k_max is None or all(k <= m for k, m in zip(self.mpc_min_stiffness, k_max, strict=True)))):
+            raise ConfigError("mpc_min_stiffness", "must be three stiffnesses within [0, k^Lmt] "
+                              f"(N/m, N/m, N·m/rad), got {self.mpc_min_stiffness!r}")
+        if self.mpc_settings not in MPC_SETTINGS:
+            raise ConfigError("mpc_settings", f"must be one of {MPC_SETTINGS}, got {self.mpc_settings!r}")
+        if self.on_overload not in ON_OVERLOAD:
+            raise ConfigError("on_overload", f"must be one of {ON_OVERLOAD}, got {self.on_overload!r}")
+        if not isinstance(self.task, TaskConfig):
+            raise ConfigError("task", f"must be a TaskConfig, got {type(self.task).__name__}")
+        if not isinstance(self.tensorboard, bool):
+            raise ConfigError("tensorboard", f"must be true or false, got {self.tensorboard!r}")
+
+    # --- derived ---
+    @property
+    def algorithm(self) -> str:
+        """The SB3 base algorithm: 'ddpg', 'td3' or 'sac'."""
+        return METHODS[self.method][0]
+
+    @property
+    def mechanism(self) -> str | None:
+        """'mge', 'imr' or None."""
+        return METHODS[self.method][1]
+
+    def replace(self, **changes) -> TrainConfig:
+        """A validated copy with some fields changed."""
+        return dataclasses.replace(self, **changes)
+
+    # --- (de)serialization ---
+    def to_dict(self) -> dict:
+        """Plain values (lists for tuples), the task as a nested dict; inverse of from_dict."""
+        values = {}
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.name == "task":
+                value = {k: list(v) if isinstance(v, tuple) else v for k, v in value.to_dict().items()}
+            elif isinstance(value, tuple):
+                value = list(value)
+            values[f.name] = value
+        return values
+
+    @classmethod
+    def from_dict(cls, values: dict) -> TrainConfig:
+        """Build from a mapping (a TOML document); unknown keys and bad values name the field."""
+        if not isinstance(values, dict):
+            raise ConfigError("config", "must be a table of key = value pairs")
+        known = {f.name: f for f in dataclasses.fields(cls)}
+        kwargs = {}
+        for key, value in values.items():
+            if key not in known:
+                raise ConfigError(key, "unknown TrainConfig field")
+            if key == "task":
+                kwargs["task"] = _task_from(value)
+                continue
+            default = known[key].default
+            if default is dataclasses.MISSING:
+                default = None
+            kwargs[key] = _coerce(key, value, default)
+        return cls(**kwargs)
+
+    def to_toml(self) -> str:
+        """The config as a TOML document that ``from_toml`` reads back to an equal config."""
+        values = self.to_dict()
+        task = values.pop("task")
+        lines = ["# vcskill training run (vcskill.agents.TrainConfig)"]
+        lines += [f"{k} = {_toml_value(v)}" for k, v in values.items()]
+        lines += ["", "[task]"]
+        lines += [f"{k} = {_toml_value(v)}" for k, v in task.items()]
+        return "\n".join(lines) + "\n"
+
+    @classmethod
+    def from_toml(cls, text: str, source: str = "<config>") -> TrainConfig:
+        try:
+            document = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError("config", f"{source} is not valid TOML: {exc}") from None
+        return cls.from_dict(document)
+
+
+def load_config(path: str | Path, **overrides) -> TrainConfig:
+    """Read a TOML file into a TrainConfig; ``overrides`` (not None) replace file values."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise FileNotFoundError(f"config file {path} does not exist") from None
+    except UnicodeDecodeError:
+        raise ConfigError("config", f"{path} is not a text file") from None
+    config = TrainConfig.from_toml(text, source=str(path))
+    changes = {k: v for k, v in overrides.items() if v is not None}
+    return config.replace(**changes) if changes else config
+
+
+# --- helpers ------------------------------------------------------------------------------
+def _integer(config, name: str, minimum: int) -> None:
+    value = getattr(config, name)
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ConfigError(name, f"must be an integer ≥ {minimum}, got {value!r}")
+
+
+def _number(config, name: str, low=None, high=None, low_open=False, high_open=False) -> None:
+    value = getattr(config, name)
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if ok and low is not None:
+        ok = value > low if low_open else value >= low
+    if ok and high is not None:
+        ok = value < high if high_open else value <= high
+    if not ok:
+        left = "(" if low_open else "["
+        right = ")" if high_open else "]"
+        span = f"{left}{low if low is not None else '-inf'}, {high if high is not None else 'inf'}{right}"
+        raise ConfigError(name, f"must be a finite number in {span}, got {value!r}")
+
+
+def _coerce(name: str, value, default):
+    """TOML value -> the field's Python type (lists to tuples, ints to floats); else unchanged."""
+    if isinstance(default, tuple) or name == "net_arch":
+        if not isinstance(value, list):
+            raise ConfigError(name, f"must be a list, got {value!r}")
+        return tuple(value)
+    if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    return value
+
+
+def _task_from(value) -> TaskConfig:
+    if not isinstance(value, dict):
+        raise ConfigError("task", "must be a table ([task])")
+    defaults = TaskConfig()
+    converted = {}
+    for key, item in value.items():
+        default = getattr(defaults, key, None)
+        if isinstance(default, float) and isinstance(item, int) and not isinstance(item, bool):
+            item = float(item)
+        if isinstance(default, tuple) and not isinstance(item, list):
+            raise ConfigError(f"task.{key}", f"must be a list, got {item!r}")
+        converted[key] = item
+    try:
+        return TaskConfig.from_dict(converted)
+    except ConfigError as exc:
+        raise ConfigError(f"task.{exc.field_name}", str(exc).split(": ", 1)[-1]) from None
+    except TypeError as exc:  # e.g. a comparison of a string with a number inside TaskConfig
+        raise ConfigError("task", str(exc)) from None
+
+
+def _toml_value(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value) if not isinstance(value, float) or math.isfinite(value) else str(value)
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, dict) and not value:
+        return "{}"
+    raise TypeError(f"cannot write {value!r} as TOML")

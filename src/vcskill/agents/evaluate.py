@@ -1,0 +1,84 @@
+"""Evaluate a trained policy deterministically over initial tilts (the paper's Table II protocol).
+
+For each angle in --angles, --trials noise-free episodes from a fresh start at that tilt, with
+lateral hole offsets evenly spread over the training range (±0.5 mm). Prints the success rate,
+the mean steps to insert (successful trials), how the others ended (overload, leaving the
+workspace, time-out) and the peak wrench per angle.
+
+examples:
+  vcskill evaluate runs/mge-0 --angles 0:9 --trials 10
+  vcskill evaluate runs/mge-0/policy.zip --angles 0,3,6 --trials 5 --csv table2-mge.csv
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("run", metavar="RUN", help="a run folder written by `vcskill train`, or its policy.zip")
+    parser.add_argument("--angles", default="0:9", metavar="SPEC",
+                        help="tilts in degrees: A:B (step 1, inclusive), A:B:STEP, or a list A,B,C (default 0:9)")
+    parser.add_argument("--trials", type=int, default=10, metavar="N", help="episodes per angle (default 10)")
+    parser.add_argument("--csv", metavar="FILE", help="also write the table as CSV")
+
+
+def parse_angles(spec: str) -> list[float]:
+    """'0:9' -> [0, 1, ..., 9]; '0:9:0.5'; '0,3,6'. Raises ValueError naming --angles."""
+    try:
+        if ":" in spec:
+            parts = [float(p) for p in spec.split(":")]
+            if len(parts) not in (2, 3):
+                raise ValueError
+            start, stop = parts[0], parts[1]
+            step = parts[2] if len(parts) == 3 else 1.0
+            if step <= 0 or stop < start:
+                raise ValueError
+            count = int(math.floor((stop - start) / step + 1e-9)) + 1
+            angles = [start + i * step for i in range(count)]
+        else:
+            angles = [float(p) for p in spec.split(",") if p.strip()]
+    except ValueError:
+        raise ValueError(f"--angles: cannot read {spec!r}; use A:B, A:B:STEP or A,B,C (degrees)") from None
+    if not angles or not all(math.isfinite(a) for a in angles):
+        raise ValueError(f"--angles: no finite angle in {spec!r}")
+    return angles
+
+
+def run(args: argparse.Namespace) -> int:
+    angles = parse_angles(args.angles)
+    if args.trials < 1:
+        raise ValueError(f"--trials: must be ≥ 1, got {args.trials}")
+    from vcskill.agents.policy import load_policy
+
+    policy = load_policy(args.run)
+    task = policy.config.task
+    limit = task.workspace_angle_deg
+    bad = [a for a in angles if abs(a) >= limit]
+    if bad:
+        raise ValueError(f"--angles: {bad} lie outside the workspace (|angle| < {limit}°)")
+    from vcskill.agents.evaluation import evaluate_angles
+
+    results = evaluate_angles(policy.act, task, angles, args.trials)
+    header = ["angle_deg", "trials", "success_rate", "steps_to_insert", "overload_rate", "out_of_workspace_rate",
+              "timeout_rate", "peak_fx_N", "peak_fy_N", "peak_mw_Nm"]
+    rows = [[f"{r.angle_deg:g}", str(r.trials), f"{r.success_rate:.2f}",
+             "-" if r.mean_steps_to_insert is None else f"{r.mean_steps_to_insert:.1f}",
+             f"{r.overload_rate:.2f}", f"{r.out_of_workspace_rate:.2f}", f"{r.timeout_rate:.2f}",
+             *(f"{p:.2f}" for p in r.peak_wrench)] for r in results]
+    config = policy.config
+    print(f"{policy.path}: {config.method}, seed {config.seed}, deterministic, {args.trials} trials per angle")
+    widths = [max(len(h), *(len(row[i]) for row in rows)) for i, h in enumerate(header)]
+    print("  ".join(h.rjust(w) for h, w in zip(header, widths, strict=True)))
+    for row in rows:
+        print("  ".join(c.rjust(w) for c, w in zip(row, widths, strict=True)))
+    if args.csv:
+        from vcskill.agents.files import atomic_write_text
+
+        csv_rows = [[r.angle_deg, r.trials, r.success_rate, "" if r.mean_steps_to_insert is None
+                     else r.mean_steps_to_insert, r.overload_rate, r.out_of_workspace_rate, r.timeout_rate,
+                     *r.peak_wrench] for r in results]
+        atomic_write_text(args.csv, "\n".join(",".join(str(c) for c in row) for row in [header, *csv_rows]) + "\n")
+        print(f"wrote {args.csv}")
+    return 0

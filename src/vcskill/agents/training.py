@@ -1,0 +1,404 @@
+"""The training loop: Algorithm 1 (DDPG with MGE and LPPR) and its baselines on SB3 learners.
+
+Per episode: reset (after an overload in ``on_overload="recover"`` mode, the env's reset performs
+the LPPR recovery — not a learner transition), empty R_fitting, then per step:
+
+1. a_t = π^MPC(s_t) for the first I episodes of an MGE method, else the learner's policy;
+   add N(0, σ²) noise (not on SAC's own stochastic actions) and clip to [−1, 1];
+2. execute; if LPPR did not act in this step (``info["lppr_active"]`` False; also not when the
+   simulation failed), store (s_t, a_t, r_t, s_{t+1}) in the replay buffer and (s_t, a_t,
+   s_{t+1}) in R_fitting; ImR then imagines rollouts from recent real states;
+3. one SB3 gradient step (``model.train``) — from the first stored transition on.
+
+Why our own loop instead of SB3's ``learn`` with ``_sample_action``/``_store_transition``
+overrides: ``learn`` runs through a VecEnv that resets inside ``step`` (the LPPR recovery would
+hide in the step that overloaded), its callbacks can only stop a run *before* the last
+transition is stored, and a checkpoint taken inside it cannot capture the env between episodes.
+Here episodes are explicit, which makes Algorithm 1's episode logic (MGE phase, R_fitting reset)
+literal and resume exact. The SB3 pieces — networks, ``train``, replay buffer, save/load,
+logger — are used unchanged.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch as th
+
+from vcskill.agents import checkpoint as ckpt
+from vcskill.agents.algorithms import load_algorithm, make_algorithm, policy_actions
+from vcskill.agents.config import TrainConfig
+from vcskill.agents.evaluation import evaluate_starts, fixed_starts
+from vcskill.agents.files import atomic_write_text, atomic_write_with
+from vcskill.agents.imr import ImaginationRollouts
+from vcskill.agents.mge import ModelGuidedExploration
+from vcskill.agents.policy import POLICY_FILE
+from vcskill.agents.runlog import (
+    EpisodeRecord,
+    episodes_to_eval_success,
+    episodes_to_rolling_success,
+    plot_learning_curve,
+    rolling_success,
+    write_csv,
+)
+from vcskill.env import PegInHoleEnv
+
+LOG_FILE = "episodes.csv"
+CURVE_FILE = "learning_curve.png"
+SUMMARY_FILE = "summary.json"
+LPPR_FILE = "lppr_events.json"
+TENSORBOARD_DIR = "tensorboard"
+
+
+class RunDirError(ValueError):
+    """The output or resume folder cannot be used (it holds another run, or is not a run)."""
+
+
+@dataclass
+class RunResult:
+    """What a call to ``train`` / ``resume`` produced."""
+
+    out_dir: Path
+    config: TrainConfig
+    records: list[EpisodeRecord]
+    completed: bool
+    """All ``config.episodes`` episodes ran (False: stopped by the callback)."""
+    wall_time_s: float
+    """Wall time of the training loop in this process (setup and final outputs excluded)."""
+    eval_time_s: float = 0.0
+    """Part of ``wall_time_s`` spent in periodic deterministic evaluations."""
+    policy_path: Path | None = None
+    log_path: Path | None = None
+    curve_path: Path | None = None
+    episodes_to_90_rolling: int | None = None
+    """First episode whose 10-episode window of training success reached 90 %."""
+    episodes_to_90_eval: int | None = None
+    """First episode after which the deterministic evaluation reached 90 % (needs eval_every)."""
+    extra: dict = field(default_factory=dict)
+
+
+def _make_logger(out_dir: Path, tensorboard: bool):
+    from stable_baselines3.common.logger import Logger, configure
+
+    if not tensorboard:
+        return Logger(folder=None, output_formats=[])
+    return configure(str(out_dir / TENSORBOARD_DIR), ["tensorboard"])
+
+
+class Trainer:
+    """One run of Algorithm 1 (or a baseline), resumable at episode boundaries.
+
+    Build with :meth:`fresh` or :meth:`from_checkpoint`; :meth:`run` trains to
+    ``config.episodes``. Attributes: ``env`` (PegInHoleEnv), ``model`` (the SB3 learner, its
+    ``replay_buffer`` a MixedReplayBuffer), ``explorer`` (MGE or None), ``imagination`` (ImR or
+    None), ``records``.
+    """
+
+    def __init__(self, config: TrainConfig, out_dir: Path, model, state: dict):
+        self.config = config
+        self.out_dir = out_dir
+        self.model = model
+        self.env: PegInHoleEnv = state["env"]
+        self.explorer: ModelGuidedExploration | None = state["explorer"]
+        self.imagination: ImaginationRollouts | None = state["imagination"]
+        self.noise_rng: np.random.Generator = state["noise_rng"]
+        self.records: list[EpisodeRecord] = state["records"]
+        self.next_episode: int = state["next_episode"]
+        self.total_steps: int = state["total_steps"]
+        self.wall_time_s: float = state.get("wall_time_s", 0.0)
+        self.eval_time_s: float = state.get("eval_time_s", 0.0)
+        self._eval_env: PegInHoleEnv | None = None
+        self._eval_starts = fixed_starts(config.task, config.eval_starts)
+        self.model.vcskill_config = config.to_dict()
+
+    # --- construction ---------------------------------------------------------------------
+    @classmethod
+    def fresh(cls, config: TrainConfig, out_dir: Path) -> Trainer:
+        th.set_num_threads(1)
+        env = PegInHoleEnv(config.task, on_overload=config.on_overload)
+        model = make_algorithm(config, env.observation_space, env.action_space,
+                               _make_logger(out_dir, config.tensorboard))  # seeds numpy, random, torch
+        seeds = np.random.SeedSequence(config.seed).spawn(2)
+        explorer = imagination = None
+        if config.mechanism == "mge":
+            explorer = ModelGuidedExploration(config.task, episodes=config.mge_episodes, model_n=config.model_n,
+                                              horizon=config.mpc_horizon, min_stiffness=config.mpc_min_stiffness,
+                                              settings=config.mpc_settings)
+        elif config.mechanism == "imr":
+            imagination = ImaginationRollouts(
+                config.task, length=config.imr_rollout_length, rollouts_per_step=config.imr_rollouts_per_step,
+                start_window=config.imr_start_window, model_n=config.model_n, rng=np.random.default_rng(seeds[1]),
+            )
+        state = dict(env=env, explorer=explorer, imagination=imagination, noise_rng=np.random.default_rng(seeds[0]),
+                     records=[], next_episode=0, total_steps=0)
+        return cls(config, out_dir, model, state)
+
+    @classmethod
+    def from_checkpoint(cls, config: TrainConfig, out_dir: Path) -> Trainer:
+        th.set_num_threads(1)
+        folder = ckpt.latest_checkpoint(out_dir)
+        if folder is None:
+            raise RunDirError(f"{out_dir} has no complete checkpoint to resume from")
+        model = load_algorithm(folder / "model.zip", config.algorithm, _make_logger(out_dir, config.tensorboard))
+        model.load_replay_buffer(folder / "replay_buffer.pkl")
+        state = ckpt.load_state(folder)
+        saved = TrainConfig.from_dict(state["config"])
+        if saved.replace(episodes=config.episodes) != config:
+            raise RunDirError(f"{out_dir}/{ckpt.CONFIG_FILE} does not match the config of its checkpoint")
+        trainer = cls(config, out_dir, model, state)
+        ckpt.restore_rng(state["rng"])  # last: loading the SB3 zip reseeded the global RNGs
+        return trainer
+
+    # --- acting -----------------------------------------------------------------------------
+    def _noisy(self, action: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        sigma = self.config.noise_sigma
+        if sigma > 0:
+            action = action + rng.normal(0.0, sigma, size=action.shape)
+        return np.clip(action, -1.0, 1.0)
+
+    def _policy_explore(self, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """The learner's exploration action: μ(s) + noise (DDPG, TD3), or a SAC sample."""
+        action = policy_actions(self.model, np.asarray(obs, dtype=np.float32)[None], deterministic=False)[0]
+        return action if self.config.algorithm == "sac" else self._noisy(action, rng)
+
+    def deterministic_policy(self, obs: np.ndarray) -> np.ndarray:
+        """The noise-free policy (SAC: its mean action)."""
+        return policy_actions(self.model, np.asarray(obs, dtype=np.float32)[None], deterministic=True)[0]
+
+    def _select(self, obs: np.ndarray, episode: int) -> tuple[np.ndarray, str]:
+        if self.explorer is not None and self.explorer.active(episode):
+            return self._noisy(self.explorer.act(obs), self.noise_rng), "mpc"
+        return self._policy_explore(obs, self.noise_rng), "actor"
+
+    def _store_synthetic(self, obs, next_obs, action, reward, done) -> None:
+        self.model.replay_buffer.add_synthetic(obs, next_obs, action, reward, done)
+
+    # --- one episode ------------------------------------------------------------------------
+    def run_episode(self) -> EpisodeRecord:
+        config, env, model = self.config, self.env, self.model
+        episode = self.next_episode
+        buffer = model.replay_buffer
+        obs, info = env.reset(seed=config.seed if episode == 0 else None)
+        start = info.get("start", "fresh")
+        lppr_events = 1 if start == "recovered" else 0
+        if self.explorer is not None:
+            self.explorer.reset()  # R_fitting ← ∅
+        if self.imagination is not None:
+            self.imagination.reset(obs)
+        feed_explorer = self.explorer is not None and self.explorer.active(episode)
+        counts = dict(mpc=0, actor=0, stored=0, skipped=0, synthetic=0, overloads=0)
+        total, length = 0.0, 0
+        while True:
+            action, source = self._select(obs, episode)
+            action = action.astype(np.float32)
+            counts[source] += 1
+            next_obs, reward, terminated, truncated, info = env.step(action)
+            length += 1
+            total += reward
+            counts["overloads"] += int(info["overload"])
+            if info["lppr_active"] or info["sim_error"]:
+                # u = [a, ε] was not the learner's action (eq. 20): no R_DDPG, no R_fitting
+                counts["skipped"] += 1
+                lppr_events += int(info["lppr_active"])
+            else:
+                buffer.add(obs[None], next_obs[None], action[None], np.array([reward], dtype=np.float32),
+                           np.array([terminated]), [{"TimeLimit.truncated": False}])
+                counts["stored"] += 1
+                if feed_explorer:
+                    self.explorer.observe(obs, action, next_obs)
+                if self.imagination is not None:
+                    self.imagination.observe(obs, action, next_obs)
+                    counts["synthetic"] += self.imagination.generate(
+                        lambda s: self._policy_explore(s, self.imagination.rng), self._store_synthetic)
+            if buffer.size() >= config.train_starts:
+                model.train(gradient_steps=config.gradient_steps, batch_size=config.batch_size)
+            model.num_timesteps += 1
+            self.total_steps += 1
+            obs = next_obs
+            if terminated or truncated:
+                break
+        model._episode_num += 1
+        record = EpisodeRecord(
+            episode=episode + 1, episode_return=float(total), length=length, success=bool(info["success"]),
+            overloads=counts["overloads"], lppr_events=lppr_events,
+            action_source="mpc" if counts["mpc"] else "actor", mpc_steps=counts["mpc"], actor_steps=counts["actor"],
+            stored=counts["stored"], skipped=counts["skipped"], synthetic=counts["synthetic"], start=start,
+            out_of_workspace=bool(info["out_of_workspace"]), total_steps=self.total_steps,
+        )
+        if config.eval_every and (episode + 1) % config.eval_every == 0:
+            started = time.perf_counter()
+            outcomes = self.evaluate()
+            self.eval_time_s += time.perf_counter() - started
+            record.eval_success = sum(o.success for o in outcomes) / len(outcomes)
+            record.eval_return = float(np.mean([o.episode_return for o in outcomes]))
+        self.next_episode += 1
+        self.records.append(record)
+        self._log(record)
+        return record
+
+    def evaluate(self):
+        """Deterministic episodes on the fixed starts (own env: training is not disturbed)."""
+        if self._eval_env is None:
+            self._eval_env = PegInHoleEnv(self.config.task, on_overload="recover")
+        return evaluate_starts(self.deterministic_policy, self._eval_env, self._eval_starts)
+
+    def _log(self, record: EpisodeRecord) -> None:
+        logger = self.model.logger
+        logger.record("episode/return", record.episode_return)
+        logger.record("episode/length", record.length)
+        logger.record("episode/success", float(record.success))
+        logger.record("episode/overloads", record.overloads)
+        logger.record("episode/lppr_events", record.lppr_events)
+        logger.record("episode/mpc_steps", record.mpc_steps)
+        logger.record("rollout/success_rate_10", float(rolling_success(self.records)[-1]))
+        if record.eval_success is not None:
+            logger.record("eval/success_rate", record.eval_success)
+            logger.record("eval/mean_return", record.eval_return)
+        logger.dump(step=self.total_steps)
+
+    # --- persistence ------------------------------------------------------------------------
+    def state(self) -> dict:
+        return dict(version=1, config=self.config.to_dict(), env=self.env, explorer=self.explorer,
+                    imagination=self.imagination, noise_rng=self.noise_rng, records=self.records,
+                    next_episode=self.next_episode, total_steps=self.total_steps, wall_time_s=self.wall_time_s,
+                    eval_time_s=self.eval_time_s)
+
+    def checkpoint(self) -> Path:
+        return ckpt.save_checkpoint(self.out_dir, self.next_episode, self.model, self.state())
+
+    def save_policy(self) -> Path:
+        path = self.out_dir / POLICY_FILE
+        atomic_write_with(path, lambda tmp: self.model.save(tmp), suffix=".zip")
+        return path
+
+    # --- the run ----------------------------------------------------------------------------
+    def run(self, *, progress: bool = False, callback=None, plot: bool = True) -> RunResult:
+        """Train to ``config.episodes``; ``callback(trainer, record)`` after each episode may
+        return False to stop early (as an interruption would, after the latest checkpoint)."""
+        from tqdm import tqdm
+
+        config = self.config
+        write_csv(self.out_dir / LOG_FILE, self.records)  # a resumed run drops rows past its checkpoint
+        bar = tqdm(total=config.episodes, initial=self.next_episode, desc=config.method, unit="ep",
+                   disable=not progress, dynamic_ncols=True)
+        completed = True
+        started = time.perf_counter()
+        segment_start = self.wall_time_s
+        eval_before = self.eval_time_s
+        try:
+            while self.next_episode < config.episodes:
+                record = self.run_episode()
+                self.wall_time_s = segment_start + time.perf_counter() - started
+                write_csv(self.out_dir / LOG_FILE, self.records)
+                if self.next_episode % config.checkpoint_every == 0 or self.next_episode == config.episodes:
+                    self.checkpoint()
+                bar.update(1)
+                bar.set_postfix(OrderedDict(
+                    ret=f"{record.episode_return:.2f}", success=int(record.success),
+                    rolling=f"{rolling_success(self.records)[-1]:.0%}",
+                    overloads=sum(r.overloads for r in self.records)))
+                if callback is not None and callback(self, record) is False:
+                    completed = False
+                    break
+        finally:
+            bar.close()
+            self.model.logger.close()
+        loop_time = time.perf_counter() - started
+        result = RunResult(out_dir=self.out_dir, config=config, records=list(self.records), completed=completed,
+                           wall_time_s=loop_time, eval_time_s=self.eval_time_s - eval_before,
+                           log_path=self.out_dir / LOG_FILE,
+                           episodes_to_90_rolling=episodes_to_rolling_success(self.records),
+                           episodes_to_90_eval=episodes_to_eval_success(self.records))
+        if completed:
+            self._finish(result, plot)
+        return result
+
+    def _finish(self, result: RunResult, plot: bool) -> None:
+        config = self.config
+        result.policy_path = self.save_policy()
+        if plot:
+            result.curve_path = self.out_dir / CURVE_FILE
+            plot_learning_curve(result.curve_path, self.records, f"{config.method}, seed {config.seed}",
+                                mge_episodes=config.mge_episodes if config.mechanism == "mge" else 0)
+        events = [dict(e) for e in self.env.lppr_events]
+        atomic_write_text(self.out_dir / LPPR_FILE, json.dumps(events))
+        summary = {
+            "method": config.method, "seed": config.seed, "episodes": len(self.records),
+            "total_steps": self.total_steps, "wall_time_s": self.wall_time_s, "eval_time_s": self.eval_time_s,
+            "successes": sum(r.success for r in self.records),
+            "overloads": sum(r.overloads for r in self.records),
+            "lppr_events": sum(r.lppr_events for r in self.records),
+            "episodes_to_90_rolling": result.episodes_to_90_rolling,
+            "episodes_to_90_eval": result.episodes_to_90_eval,
+            "policy": POLICY_FILE, "log": LOG_FILE, "curve": CURVE_FILE if plot else None,
+        }
+        atomic_write_text(self.out_dir / SUMMARY_FILE, json.dumps(summary, indent=2) + "\n")
+
+
+# --- entry points -----------------------------------------------------------------------------
+def _check_new_out_dir(out_dir: Path) -> None:
+    if out_dir.exists() and not out_dir.is_dir():
+        raise RunDirError(f"--out {out_dir} exists and is not a folder")
+    if out_dir.is_dir() and any(out_dir.iterdir()):
+        hint = f"; continue it with --resume {out_dir}" if ckpt.is_run_dir(out_dir) else ""
+        raise RunDirError(f"{out_dir} is not empty (it would be overwritten){hint}")
+
+
+def train(config: TrainConfig, out_dir: str | Path, *, progress: bool = False, callback=None,
+          plot: bool = True) -> RunResult:
+    """Train from scratch into ``out_dir`` (must be absent or empty). See :class:`Trainer`.run."""
+    if not isinstance(config, TrainConfig):
+        raise TypeError(f"config must be a TrainConfig, got {type(config).__name__}")
+    out_dir = Path(out_dir)
+    _check_new_out_dir(out_dir)
+    existed = out_dir.exists()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        trainer = Trainer.fresh(config, out_dir)
+        atomic_write_text(out_dir / ckpt.CONFIG_FILE, config.to_toml())
+    except BaseException:
+        # nothing was trained: leave the folder as we found it (absent or empty)
+        shutil.rmtree(out_dir, ignore_errors=True)
+        if existed:
+            out_dir.mkdir(parents=True, exist_ok=True)
+        raise
+    return trainer.run(progress=progress, callback=callback, plot=plot)
+
+
+def read_run_config(run_dir: str | Path) -> TrainConfig:
+    """The config of a run folder (its config.toml)."""
+    run_dir = Path(run_dir)
+    if (run_dir / ckpt.CONFIG_FILE).is_file() and (run_dir / LOG_FILE).is_file() and not ckpt.is_run_dir(run_dir):
+        raise RunDirError(f"{run_dir} has no complete checkpoint yet (stopped before the first one); "
+                          "start it again in a new folder")
+    if not ckpt.is_run_dir(run_dir):
+        raise RunDirError(f"{run_dir} is not a vcskill training run (it needs {ckpt.CONFIG_FILE} and a "
+                          f"complete checkpoint under {ckpt.CHECKPOINTS}/)")
+    path = run_dir / ckpt.CONFIG_FILE
+    return TrainConfig.from_toml(path.read_text(), source=str(path))
+
+
+def resume(run_dir: str | Path, *, episodes: int | None = None, progress: bool = False, callback=None,
+           plot: bool = True) -> RunResult:
+    """Continue a run from its latest checkpoint, to its own ``episodes`` or to ``episodes``.
+
+    With the same seed the result equals the uninterrupted run's: the replay buffer, optimizer
+    states, RNG states, env and model buffers are restored from the checkpoint.
+    """
+    run_dir = Path(run_dir)
+    config = read_run_config(run_dir)
+    done = ckpt.load_state(ckpt.latest_checkpoint(run_dir))["next_episode"]
+    if episodes is not None:
+        if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < done:
+            raise RunDirError(f"episodes: the run has {done} episodes already; got {episodes!r}")
+        config = config.replace(episodes=episodes)
+    trainer = Trainer.from_checkpoint(config, run_dir)
+    if episodes is not None:
+        atomic_write_text(run_dir / ckpt.CONFIG_FILE, config.to_toml())
+    return trainer.run(progress=progress, callback=callback, plot=plot)

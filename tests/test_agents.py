@@ -1,0 +1,414 @@
+"""The learning agents: paper hyperparameters, Algorithm 1's MGE phase and LPPR filtering, ImR,
+checkpoints and resume, the `vcskill train` / `vcskill evaluate` commands. Tiny runs only."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from vcskill.agents import (
+    METHODS,
+    EpisodeRecord,
+    ImaginationRollouts,
+    TrainConfig,
+    Trainer,
+    episodes_to_rolling_success,
+    load_config,
+    load_policy,
+    read_csv,
+    resume,
+    synthetic_reward,
+    train,
+)
+from vcskill.agents.algorithms import load_algorithm, make_algorithm
+from vcskill.agents.checkpoint import latest_checkpoint
+from vcskill.agents.evaluate import parse_angles
+from vcskill.agents.mge import ModelGuidedExploration
+from vcskill.cli import main
+from vcskill.env import PegInHoleEnv
+from vcskill.models import KalmanLocalModel
+from vcskill.task import ConfigError, TaskConfig, denormalize_action
+
+SHORT = TaskConfig(max_steps=12)
+"""Episodes of at most 12 steps keep every run here to a second or two."""
+
+
+def tiny(method: str, **changes) -> TrainConfig:
+    values = dict(method=method, episodes=3, seed=0, mge_episodes=1, task=SHORT, tensorboard=False,
+                  checkpoint_every=2)
+    values.update(changes)
+    return TrainConfig(**values)
+
+
+def record_steps(env: PegInHoleEnv) -> list[dict]:
+    """Wrap env.reset/step to log every transition the env executes."""
+    log: list[dict] = []
+    reset, step = env.reset, env.step
+    current = {}
+
+    def logged_reset(**kwargs):
+        obs, info = reset(**kwargs)
+        current["obs"] = obs
+        log.append({"reset": True, "obs": obs.copy(), "start": info.get("start")})
+        return obs, info
+
+    def logged_step(action):
+        obs = current["obs"]
+        next_obs, reward, terminated, truncated, info = step(action)
+        log.append({"reset": False, "obs": obs.copy(), "action": np.array(action, dtype=np.float32),
+                    "next_obs": next_obs.copy(), "reward": reward, "lppr": info["lppr_active"],
+                    "overload": info["overload"], "sim_error": info["sim_error"], "terminated": terminated})
+        current["obs"] = next_obs
+        return next_obs, reward, terminated, truncated, info
+
+    env.reset, env.step = logged_reset, logged_step
+    return log
+
+
+def without_checkpoints(trainer: Trainer) -> Trainer:
+    """The wrapped env of record_steps does not pickle; these tests do not resume."""
+    trainer.checkpoint = lambda: None
+    return trainer
+
+
+def steps_of(log):
+    return [e for e in log if not e["reset"]]
+
+
+# --- configuration --------------------------------------------------------------------------
+def test_defaults_are_the_papers_hyperparameters():
+    c = TrainConfig()
+    assert (c.actor_learning_rate, c.critic_learning_rate) == (3e-4, 1e-4)
+    assert c.net_arch == (64, 64) and c.buffer_size == 9000 and c.batch_size == 100
+    assert c.noise_sigma == pytest.approx(0.1 * 2.0)  # 10 % of the normalized range [-1, 1]
+    assert c.gradient_steps == 1 and c.mge_episodes == 10 and c.model_n == 5 and c.mpc_horizon == 1
+    assert c.episodes == 110 and set(METHODS) >= {"ddpg", "mge", "imr", "td3", "sac", "mge-td3", "mge-sac"}
+
+
+def test_toml_round_trip_and_typed_errors(tmp_path):
+    config = TrainConfig(method="imr-td3", seed=7, net_arch=(32, 16), imr_ratio=0.25,
+                         task=TaskConfig(friction=0.3, reward_weights=(1.0, 0.5, 0.1)))
+    assert TrainConfig.from_toml(config.to_toml()) == config
+    path = tmp_path / "c.toml"
+    path.write_text(config.to_toml())
+    assert load_config(path, seed=9, episodes=None) == config.replace(seed=9)
+
+    cases = {
+        'episodes = "ten"': "episodes",
+        "episodez = 3": "episodez",
+        'method = "ppo"': "method",
+        "imr_ratio = 1.0": "imr_ratio",
+        "net_arch = 64": "net_arch",
+        "[task]\nfriction = -1": "task.friction",
+        "[task]\nmax_steps = 1.5": "task.max_steps",
+        "[task]\nholes = 2": "task.holes",
+        "episodes = = 3": "config",
+    }
+    for text, name in cases.items():
+        with pytest.raises(ConfigError) as info:
+            TrainConfig.from_toml(text)
+        assert info.value.field_name == name, text
+        assert str(info.value).startswith(name)
+
+
+# --- the learners -------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def smoke_runs(tmp_path_factory):
+    """Every method, 3 episodes of ≤ 100 steps (≤ 300 steps), MGE for the first episode."""
+    root = tmp_path_factory.mktemp("smoke")
+    task = TaskConfig(max_steps=100)
+    return {m: train(tiny(m, task=task, checkpoint_every=3), root / m, plot=(m == "mge")) for m in METHODS}
+
+
+def test_every_method_saves_a_policy_that_loads_and_acts(smoke_runs):
+    obs, _ = PegInHoleEnv().reset(seed=3)
+    for method, result in smoke_runs.items():
+        assert result.completed and sum(r.length for r in result.records) <= 300
+        policy = load_policy(result.out_dir)
+        assert policy.config.method == method
+        action = policy.act(obs)
+        assert action.shape == (6,) and np.all(np.abs(action) <= 1.0)
+        # the zip holds the final networks (those of the last checkpoint), not the initial ones
+        final = load_algorithm(latest_checkpoint(result.out_dir) / "model.zip", result.config.algorithm)
+        initial = make_algorithm(result.config, final.observation_space, final.action_space)
+        weights = policy.model.policy.state_dict()
+        assert all(torch.equal(t, weights[k]) for k, t in final.policy.state_dict().items()), method
+        assert not torch.equal(initial.actor.state_dict()[next(iter(initial.actor.state_dict()))],
+                               policy.model.actor.state_dict()[next(iter(initial.actor.state_dict()))]), method
+        assert (result.out_dir / "episodes.csv").is_file() and (result.out_dir / "config.toml").is_file()
+    assert (smoke_runs["mge"].out_dir / "learning_curve.png").stat().st_size > 1000
+
+
+def test_ddpg_has_the_papers_networks_and_learning_rates(smoke_runs):
+    model = load_policy(smoke_runs["ddpg"].out_dir).model  # after training and a save/load
+    actor_lr = {g["lr"] for g in model.actor.optimizer.param_groups}
+    critic_lr = {g["lr"] for g in model.critic.optimizer.param_groups}
+    assert actor_lr == {3e-4} and critic_lr == {1e-4}
+    layers = [m for m in model.actor.mu if isinstance(m, torch.nn.Linear)]
+    assert [(m.in_features, m.out_features) for m in layers] == [(13, 64), (64, 64), (64, 6)]
+    q_layers = [m for m in model.critic.qf0 if isinstance(m, torch.nn.Linear)]
+    assert [(m.in_features, m.out_features) for m in q_layers] == [(19, 64), (64, 64), (64, 1)]
+    assert model.critic.n_critics == 1 and model.policy_delay == 1 and model.target_noise_clip == 0.0
+    assert model.replay_buffer is None or model.replay_buffer.buffer_size == 9000
+    assert model.batch_size == 100 and model.gradient_steps == 1
+    # one gradient step per env step, from the start
+    records = smoke_runs["ddpg"].records
+    assert model._n_updates == sum(r.stored for r in records) == records[-1].total_steps
+    for method in ("td3", "sac"):
+        other = load_policy(smoke_runs[method].out_dir).model
+        assert {g["lr"] for g in other.critic.optimizer.param_groups} == {1e-4}
+        assert {g["lr"] for g in other.actor.optimizer.param_groups} == {3e-4}
+
+
+# --- MGE (Algorithm 1) ---------------------------------------------------------------------------
+def test_mge_acts_with_the_mpc_for_the_first_i_episodes_then_with_the_actor(tmp_path):
+    config = tiny("mge", episodes=4, mge_episodes=2, noise_sigma=0.0)
+    trainer = without_checkpoints(Trainer.fresh(config, tmp_path))
+    log = record_steps(trainer.env)
+    planned = []
+    act = trainer.explorer.act
+    trainer.explorer.act = lambda obs: planned.append(act(obs)) or planned[-1]
+    actor_matches = []
+    step = trainer.env.step
+
+    def check_actor(action):
+        if trainer.next_episode >= config.mge_episodes:  # the actor has not changed since it chose
+            actor_matches.append(np.allclose(action, trainer.deterministic_policy(log[-1]["obs"] if log[-1]["reset"]
+                                                                                   else log[-1]["next_obs"]),
+                                             atol=1e-6))
+        return step(action)
+
+    trainer.env.step = check_actor
+    result = trainer.run(plot=False)
+    rows = read_csv(tmp_path / "episodes.csv")
+    first = sum(r.length for r in result.records[: config.mge_episodes])
+    executed = [e["action"] for e in steps_of(log)]
+    assert len(planned) == first == trainer.explorer.calls
+    assert np.array_equal(np.array(executed[:first]), np.array(planned, dtype=np.float32))
+    assert actor_matches and all(actor_matches) and len(actor_matches) == len(executed) - first
+    for row in rows:
+        mpc_phase = int(row["episode"]) <= config.mge_episodes
+        assert row["action_source"] == ("mpc" if mpc_phase else "actor")
+        assert int(row["mpc_steps"]) == (int(row["length"]) if mpc_phase else 0)
+        assert int(row["actor_steps"]) == (0 if mpc_phase else int(row["length"]))
+    assert trainer.model._n_updates == len(executed)  # DDPG updated every step, MPC phase included
+
+
+def test_mpc_stiffness_floor_bounds_the_planned_stiffness():
+    task = TaskConfig()
+    obs, _ = PegInHoleEnv(task).reset(seed=0)
+    free = ModelGuidedExploration(task, settings="paper").act(obs)
+    floored = ModelGuidedExploration(task, min_stiffness=(1000.0, 1500.0, 2.0), settings="paper").act(obs)
+    k_free = denormalize_action(free, task)[3:]
+    k_floor = denormalize_action(floored, task)[3:]
+    assert np.all(k_free < 1.0)  # the prior (13) does not tie motion to k: the plain planner picks k = 0
+    assert np.all(k_floor >= np.array([1000.0, 1500.0, 2.0]) - 1e-6)
+    with pytest.raises(ConfigError, match="mpc_min_stiffness"):
+        TrainConfig(mpc_min_stiffness=(5000.0, 0.0, 0.0))
+    # the default exploration planner keeps its own floor (docs/planning.md)
+    from vcskill.planning.mpc import EXPLORATION_STIFFNESS_FLOOR
+
+    explored = denormalize_action(ModelGuidedExploration(task).act(obs), task)[3:]
+    assert np.all(explored >= np.array(EXPLORATION_STIFFNESS_FLOOR) * task.stiffness_limit - 1e-6)
+    with pytest.raises(ConfigError, match="mpc_settings"):
+        TrainConfig(mpc_settings="bogus")
+
+
+OVERLOADING = TaskConfig(max_steps=12, force_limit_xy_N=4.0, torque_limit_Nm=0.05, start_gap_mm=0.0)
+"""Low limits: the first contact overloads."""
+
+
+@pytest.mark.parametrize("on_overload", ["continue", "recover"])
+def test_no_lppr_transition_reaches_the_replay_buffer_or_r_fitting(tmp_path, on_overload):
+    # the bare paper planner drives into the low limits quickly, which is what this test needs
+    config = tiny("mge", episodes=5, mge_episodes=5, task=OVERLOADING, on_overload=on_overload, mpc_settings="paper")
+    trainer = without_checkpoints(Trainer.fresh(config, tmp_path))
+    log = record_steps(trainer.env)
+    fitted = []
+    observe = trainer.explorer.observe
+    trainer.explorer.observe = lambda s, a, s2: (fitted.append((s.copy(), a.copy(), s2.copy())), observe(s, a, s2))
+    result = trainer.run(plot=False)
+    steps = steps_of(log)
+    learner_steps = [e for e in steps if not e["lppr"] and not e["sim_error"]]
+    stored = trainer.model.replay_buffer.real_transitions()
+    assert sum(e["overload"] for e in steps) >= 2
+    if on_overload == "continue":
+        assert sum(e["lppr"] for e in steps) >= 2
+        assert sum(r.skipped for r in result.records) == sum(e["lppr"] or bool(e["sim_error"]) for e in steps)
+    else:  # the recovery happens inside reset: never a step, so never a transition
+        recovered = [e for e in log if e["reset"] and e["start"] == "recovered"]
+        assert recovered and sum(r.lppr_events for r in result.records) == len(recovered)
+        terminal = {e["next_obs"].tobytes() for e in steps if e["overload"]}
+        assert not any(row.tobytes() in terminal for row in stored["obs"])
+    # exactly the learner's own transitions, in order, in R_DDPG and in R_fitting
+    assert len(stored["obs"]) == len(learner_steps) == len(fitted)
+    for i, e in enumerate(learner_steps):
+        assert np.array_equal(stored["obs"][i], e["obs"]) and np.array_equal(stored["next_obs"][i], e["next_obs"])
+        assert np.array_equal(stored["actions"][i], e["action"])
+        assert np.array_equal(fitted[i][0], e["obs"]) and np.array_equal(fitted[i][2], e["next_obs"])
+
+
+# --- ImR ---------------------------------------------------------------------------------------
+def test_synthetic_reward_is_eq_10_11_the_env_reward_on_real_states():
+    env = PegInHoleEnv(OVERLOADING.replace(max_steps=40))
+    rng = np.random.default_rng(0)
+    checked = 0
+    for episode in range(4):
+        env.reset(seed=episode)
+        while True:
+            action = np.clip(np.array([0, -0.8, 0, 0, 0, -0.5]) + rng.normal(0, 0.3, 6), -1, 1).astype(np.float32)
+            obs, reward, terminated, truncated, info = env.step(action)
+            if not info["out_of_workspace"]:
+                r, done = synthetic_reward(obs, action, env.task)
+                assert r == pytest.approx(reward, abs=1e-5)
+                assert done == (info["success"] or info["overload"])
+                checked += 1
+            if terminated or truncated:
+                break
+    assert checked > 10
+
+
+def test_imagination_rollouts_follow_the_model_and_score_by_eq_10_11():
+    task = TaskConfig()
+    env = PegInHoleEnv(task)
+    obs, _ = env.reset(seed=1)
+    model = KalmanLocalModel(task)
+    imagination = ImaginationRollouts(task, length=4, rollouts_per_step=3, model=model,
+                                      rng=np.random.default_rng(0))
+    imagination.reset(obs)
+    for _ in range(6):  # fill R_fitting: KLMF fuses
+        action = np.array([0.0, -0.7, 0.0, 0.0, 0.0, -0.9], dtype=np.float32)
+        next_obs, *_ = env.step(action)
+        imagination.observe(obs, action, next_obs)
+        obs = next_obs
+    assert model.fusing
+    made = []
+    policy = lambda s: np.tanh(s[:6])  # noqa: E731 - any deterministic policy
+    count = imagination.generate(policy, lambda *t: made.append(t))
+    assert count == len(made) and 3 <= count <= 12
+    for s, s_next, a, reward, done in made:
+        assert np.allclose(a, np.clip(policy(s), -1, 1))
+        assert np.array_equal(s_next, model.predict(s, a)[0])  # the model's prediction
+        assert (reward, done) == synthetic_reward(s_next, a, task)
+
+
+def test_imr_mixes_flagged_synthetic_transitions_at_the_ratio(smoke_runs, tmp_path):
+    config = tiny("imr", episodes=2, imr_ratio=0.3, imr_rollout_length=4, imr_rollouts_per_step=2)
+    trainer = Trainer.fresh(config, tmp_path)
+    result = trainer.run(plot=False)
+    buffer = trainer.model.replay_buffer
+    synthetic = buffer.synthetic_transitions()
+    assert buffer.synthetic_added == sum(r.synthetic for r in result.records) > 0
+    for s2, a, r in zip(synthetic["next_obs"], synthetic["actions"], synthetic["rewards"], strict=True):
+        assert r == pytest.approx(synthetic_reward(s2, a, config.task)[0], abs=1e-6)
+    real_rows = {row.tobytes() for row in buffer.real_transitions()["obs"]}
+    syn_rows = {row.tobytes() for row in synthetic["obs"]}
+    for _ in range(20):
+        batch = buffer.sample(config.batch_size)
+        mask = buffer.last_synthetic_mask
+        assert mask.sum() == round(0.3 * config.batch_size)
+        for row, flagged in zip(batch.observations.numpy(), mask, strict=True):
+            assert row.tobytes() in (syn_rows if flagged else real_rows)
+    # plain DDPG's buffer never mixes
+    plain = load_policy(smoke_runs["ddpg"].out_dir).model
+    assert plain.replay_buffer is None or plain.replay_buffer.synthetic_ratio == 0.0
+
+
+# --- checkpoints, resume -----------------------------------------------------------------------
+@pytest.mark.parametrize("method", ["mge", "imr"])
+def test_resume_gives_the_uninterrupted_run(tmp_path, method):
+    config = tiny(method, episodes=4, seed=3, mge_episodes=1, checkpoint_every=2)
+    whole = train(config, tmp_path / "whole", plot=False)
+    train(config.replace(episodes=2), tmp_path / "halves", plot=False)
+    halves = resume(tmp_path / "halves", episodes=4, plot=False)
+    # interrupted after episode 3 (the checkpoint is at 2): episode 3 is redone identically
+    train(config, tmp_path / "cut", plot=False, callback=lambda trainer, record: record.episode < 3)
+    cut = resume(tmp_path / "cut", plot=False)
+    logs = [(tmp_path / name / "episodes.csv").read_bytes() for name in ("whole", "halves", "cut")]
+    assert logs[0] == logs[1] == logs[2]
+    assert len(read_csv(tmp_path / "whole" / "episodes.csv")) == 4
+    for other in (halves, cut):
+        a, b = load_policy(whole.out_dir).model, load_policy(other.out_dir).model
+        for name, tensor in a.policy.state_dict().items():
+            assert torch.equal(tensor, b.policy.state_dict()[name]), name
+        assert a.actor.optimizer.state_dict()["state"][0]["exp_avg"].equal(
+            b.actor.optimizer.state_dict()["state"][0]["exp_avg"])
+
+
+def test_rolling_success_metric():
+    records = [EpisodeRecord(i + 1, 0.0, 10, s, 0, 0, "actor", 0, 10, 10, 0, 0, "fresh", False, 10 * (i + 1))
+               for i, s in enumerate([0] * 5 + [1] * 3 + [0] + [1] * 20)]
+    first = episodes_to_rolling_success(records, 0.9, 10)
+    window = [r.success for r in records[first - 10: first]]
+    assert sum(window) >= 9 and sum(r.success for r in records[first - 11: first - 1]) < 9
+    assert episodes_to_rolling_success(records[:9], 0.9, 10) is None
+
+
+# --- commands ----------------------------------------------------------------------------------
+def snapshot(folder):
+    return {p.relative_to(folder): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+def test_train_command_rejects_bad_input_and_overwrites_nothing(tmp_path, capsys, smoke_runs):
+    with pytest.raises(SystemExit) as info:
+        main(["train", "--method", "ppo", "--out", str(tmp_path / "x")])
+    assert info.value.code == 2 and "invalid choice: 'ppo'" in capsys.readouterr().err
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text('method = "mge"\n[task]\nfriction = "steel"\n')
+    assert main(["train", "--config", str(bad), "--out", str(tmp_path / "y")]) == 2
+    assert "task.friction" in capsys.readouterr().err and not (tmp_path / "y").exists()
+
+    not_a_run = tmp_path / "notes"
+    not_a_run.mkdir()
+    (not_a_run / "readme.txt").write_text("mine")
+    before = snapshot(not_a_run)
+    assert main(["train", "--resume", str(not_a_run)]) == 2
+    assert "is not a vcskill training run" in capsys.readouterr().err and snapshot(not_a_run) == before
+
+    run_dir = smoke_runs["ddpg"].out_dir
+    before = snapshot(run_dir)
+    assert main(["train", "--method", "ddpg", "--episodes", "1", "--out", str(run_dir)]) == 2
+    assert "--resume" in capsys.readouterr().err
+    assert main(["train", "--resume", str(run_dir), "--seed", "4"]) == 2
+    assert main(["train", "--resume", str(run_dir), "--episodes", "1"]) == 2  # fewer than it has
+    assert snapshot(run_dir) == before
+
+
+def test_train_and_evaluate_commands(tmp_path, capsys):
+    config = tmp_path / "c.toml"
+    config.write_text(tiny("ddpg", episodes=2).to_toml())
+    out = tmp_path / "run"
+    assert main(["train", "--config", str(config), "--seed", "2", "--out", str(out), "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    assert str(out / "policy.zip") in printed and str(out / "episodes.csv") in printed
+    assert "learning_curve.png" in printed and load_config(out / "config.toml").seed == 2
+    table = tmp_path / "t.csv"
+    assert main(["evaluate", str(out), "--angles", "0:2", "--trials", "2", "--csv", str(table)]) == 0
+    lines = table.read_text().splitlines()
+    assert lines[0].startswith("angle_deg,trials,success_rate") and len(lines) == 4
+    assert main(["evaluate", str(out), "--angles", "0:x"]) == 2
+    assert main(["evaluate", str(out), "--angles", "20"]) == 2
+    assert main(["evaluate", str(tmp_path), "--angles", "0"]) == 2
+
+
+def test_parse_angles():
+    assert parse_angles("0:9") == [float(a) for a in range(10)]
+    assert parse_angles("1:2:0.5") == [1.0, 1.5, 2.0]
+    assert parse_angles("0,3,-6") == [0.0, 3.0, -6.0]
+    for bad in ("", "9:0", "a", "0:1:0", "nan"):
+        with pytest.raises(ValueError):
+            parse_angles(bad)
+
+
+def test_periodic_evaluation_is_logged_and_does_not_change_training(tmp_path):
+    plain = train(tiny("td3", episodes=4), tmp_path / "plain", plot=False)
+    evaluated = train(tiny("td3", episodes=4, eval_every=2, eval_starts=2), tmp_path / "eval", plot=False)
+    scores = [r.eval_success for r in evaluated.records]
+    assert scores[0] is None and scores[2] is None and all(s in (0.0, 0.5, 1.0) for s in scores[1::2])
+    for a, b in zip(plain.records, evaluated.records, strict=True):
+        assert (a.episode_return, a.length, a.success) == (b.episode_return, b.length, b.success)
+    assert math.isfinite(evaluated.records[1].eval_return)
