@@ -75,12 +75,12 @@ class TrainConfig:
     mpc_horizon: int = 1
     """H of the iLQG MPC (paper: one step)."""
     mpc_settings: str = "exploration"
-    """'exploration': the planner of ``vcskill.planning.exploration_mpc`` (stiffness floor, trust region,
-    eq. (6) energy term; docs/planning.md); 'paper': the bare cost −r of eq. (10, 11) with the stiffness
-    floor ``mpc_min_stiffness`` (0 = the paper's box)."""
+    """'exploration': the planner of ``vcskill.planning.exploration_mpc`` (stiffness floor, trust
+    region, eq. (6) energy term; docs/planning.md); 'paper': the bare cost −r of eq. (10, 11) with
+    the stiffness floor ``mpc_min_stiffness`` (0 = the paper's box)."""
     mpc_min_stiffness: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    """With mpc_settings = 'paper': lower bound (k_x [N/m], k_y [N/m], k_w [N·m/rad]) of the MPC's stiffness (paper: none, i.e. 0).
-    On the clamped-spring prior (13) the predicted motion does not depend on k, so the planner
+    """With mpc_settings = 'paper': lower bound (k_x [N/m], k_y [N/m], k_w [N·m/rad]) of the MPC's
+    stiffness (paper: none, i.e. 0). On the clamped-spring prior (13) the predicted motion does not depend on k, so the planner
     drives k to 0 and the deviation e grows (docs/planning.md); a floor keeps force feedback."""
 
     # --- ImR (Gu et al. 2016) ---

@@ -54,8 +54,14 @@ def run_trial(env: PegInHoleEnv, act: Callable[[np.ndarray, dict], np.ndarray], 
         peak = np.maximum(peak, np.abs(info["wrench"]))
         if terminated or truncated:
             break
-    outcome = ("success" if info["success"] else "overload" if info["overload"]
-               else "out of workspace" if info["out_of_workspace"] else "sim error" if info["sim_error"] else "time out")
+    if info["success"]:
+        outcome = "success"
+    elif info["overload"]:
+        outcome = "overload"
+    elif info["out_of_workspace"]:
+        outcome = "out of workspace"
+    else:
+        outcome = "sim error" if info["sim_error"] else "time out"
     return {"angle_deg": start.angle_deg, "offset_mm": start.offset_mm, "success": bool(info["success"]),
             "outcome": outcome, "steps": steps, "depth_mm": info["depth_mm"], "peak_wrench": peak.tolist()}
 
