@@ -516,3 +516,21 @@ def test_weighted_average_interpolates_prior_and_fit():
     np.testing.assert_allclose(preds[0.0], model.prior.mean(s, a), atol=1e-12)
     np.testing.assert_allclose(preds[1.0], model.linear.predict(s, a)[0], atol=1e-12)
     np.testing.assert_allclose(preds[0.5], 0.5 * (preds[0.0] + preds[1.0]), atol=1e-12)
+
+
+def test_residual_fit_klmf_equals_the_prior_when_the_prior_is_exact():
+    """Fitted to the prior's residual, an exact prior leaves nothing to fit: the posterior is the prior
+    everywhere, and the slopes in action directions the buffer never varied are the prior's."""
+    rng = np.random.default_rng(7)
+    prior = SpringPrior(TASK)
+    model = KalmanLocalModel(TASK, n=5, residual_fit=True)
+    s0, a0 = random_sa(rng)
+    for _ in range(5):  # one action held constant, as a scripted push does
+        s = s0 + 0.1 * rng.normal(size=13)
+        model.update(s, a0, prior.mean(s, a0))
+    for _ in range(5):
+        s, a = random_sa(rng)
+        np.testing.assert_allclose(model.predict(s, a)[0], prior.mean(s, a), atol=1e-9)
+    _, B, _ = model.linearize(s0, a0)
+    _, B_prior, _ = prior.linearize(s0, a0)
+    np.testing.assert_allclose(B, B_prior, atol=1e-9)

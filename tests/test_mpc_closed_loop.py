@@ -8,12 +8,13 @@ from vcskill.experiments.baselines import baseline_controller
 from vcskill.experiments.robustness import Start, run_trial
 
 
-@pytest.mark.parametrize("offset_mm", [-0.3, 0.2])
-def test_mpc_inserts_aligned_peg(offset_mm):
+@pytest.mark.parametrize("angle_deg, offset_mm", [(0.0, -0.3), (0.0, 0.2), (1.0, 0.4), (-1.0, -0.1)])
+def test_mpc_inserts_from_0_and_1_degree(angle_deg, offset_mm):
     env = PegInHoleEnv()
     act, reset = baseline_controller("pure MPC (KLMF)", env)
-    result = run_trial(env, act, Start(0.0, offset_mm), reset)
-    assert result["success"], f"0°, offset {offset_mm} mm: {result['outcome']} at {result['depth_mm']:.1f} mm"
+    result = run_trial(env, act, Start(angle_deg, offset_mm), reset)
+    assert result["success"], (
+        f"{angle_deg}°, offset {offset_mm} mm: {result['outcome']} at {result['depth_mm']:.1f} mm")
     # the planner stays inside its own box: the stiffness floor keeps the robot able to move
     assert max(result["peak_wrench"][:2]) < env.task.force_limit_xy_N
 

@@ -80,8 +80,9 @@ class TrainConfig:
     the stiffness floor ``mpc_min_stiffness`` (0 = the paper's box)."""
     mpc_min_stiffness: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """With mpc_settings = 'paper': lower bound (k_x [N/m], k_y [N/m], k_w [N·m/rad]) of the MPC's
-    stiffness (paper: none, i.e. 0). On the clamped-spring prior (13) the predicted motion does not depend on k, so the planner
-    drives k to 0 and the deviation e grows (docs/planning.md); a floor keeps force feedback."""
+    stiffness (paper: none, i.e. 0). On the clamped-spring prior (13) the predicted motion does not
+    depend on k, so the planner drives k to 0 and the deviation e grows (docs/planning.md); a floor
+    keeps force feedback."""
 
     # --- ImR (Gu et al. 2016) ---
     imr_rollout_length: int = 5

@@ -12,6 +12,7 @@ import numpy as np
 
 from vcskill.models import KalmanLocalModel
 from vcskill.planning import MPCPolicy, exploration_mpc
+from vcskill.planning.mpc import exploration_model
 from vcskill.task import TaskConfig
 
 
@@ -35,7 +36,10 @@ class ModelGuidedExploration:
         self.task = task
         self.settings = settings
         self.episodes = int(episodes)
-        self.model = KalmanLocalModel(task, n=model_n)
+        if settings == "exploration":
+            self.model = exploration_model(task, model_n)
+        else:
+            self.model = KalmanLocalModel(task, n=model_n)
         self.horizon = int(horizon)
         self.action_low = -np.ones(6)
         self.action_low[3:] = 2.0 * np.asarray(min_stiffness, dtype=float) / task.stiffness_limit - 1.0

@@ -54,6 +54,8 @@ def model_factories(task: TaskConfig, n: int = 5, eta=None) -> dict[str, Callabl
         # KLMF variants that read the paper literally, to show what our two choices buy
         "KLMF, P = F P Fᵀ": lambda: KalmanLocalModel(task, n=n, eta=eta, p_mode="propagated"),
         "KLMF, R of (12)": lambda: KalmanLocalModel(task, n=n, eta=eta, r_mode="conditional"),
+        # the variant the exploration planner uses: the fit corrects the prior (docs/models.md)
+        "KLMF, residual fit": lambda: KalmanLocalModel(task, n=n, eta=eta, residual_fit=True),
     }
 
 
@@ -244,7 +246,8 @@ def run_table1(
         markdown_table(rows, "All tuples"),
         markdown_table(rows_full, f"Tuples with a full fitting buffer (step ≥ n = 5 in its episode; {full.sum()})"),
         "Winning rate: among the four paper models (ties split the credit). The rows below them are extra: "
-        "a plain 50/50 average, and KLMF with eq. (14)'s propagated P or eq. (12)'s R (docs/models.md).\n",
+        "a plain 50/50 average, KLMF with eq. (14)'s propagated P or eq. (12)'s R, and KLMF fitted to the "
+        "prior's residual (docs/models.md).\n",
         component_markdown(residuals, names),
     ]
     result = {"rows": rows, "rows_full_buffer": rows_full, "n_tuples": len(errors), "episodes": len(episodes)}

@@ -92,6 +92,7 @@ class KalmanLocalModel(LocalModel):
         P_fixed=None,
         R_fixed=None,
         min_samples: int | None = None,
+        residual_fit: bool = False,
     ):
         if p_mode not in ("one_step", "propagated"):
             raise ValueError(f"p_mode: must be 'one_step' or 'propagated', got {p_mode!r}")
@@ -104,6 +105,11 @@ class KalmanLocalModel(LocalModel):
         if self.min_samples > self.n:
             raise ValueError(f"min_samples: must be ≤ n = {self.n}, got {self.min_samples}")
         self.p_mode = p_mode
+        self.residual_fit = bool(residual_fit)
+        # residual_fit: eq. (12) is fitted to the prior's residual s' − ŝ'_prior(s, a), so z = ŝ'_prior + fit.
+        # Input directions the buffer never excited (e.g. an action held constant) then keep the
+        # prior's sensitivity instead of the ridge's zero slope, and K (Bl − Bp) cannot turn the
+        # prior's large ∂e/∂Δx_d into spurious cross-DOF slopes.
         self.r_mode = r_mode
         self.P_fixed = _fixed(P_fixed, "P_fixed")
         self.R_fixed = _fixed(R_fixed, "R_fixed")
@@ -114,6 +120,9 @@ class KalmanLocalModel(LocalModel):
     # --- LocalModel ------------------------------------------------------------------------
     def update(self, s, a, s_next) -> None:
         self.prior.update(s, a, s_next)  # feeds P (the prior's own error)
+        if self.residual_fit:
+            s, a = as_vector(s, OBS_DIM, "s"), as_vector(a, ACT_DIM, "a")
+            s_next = as_vector(s_next, OBS_DIM, "s_next") - self.prior.mean(s, a)
         self.linear.update(s, a, s_next)  # feeds R_fitting for z, R (12)
 
     def reset(self) -> None:
@@ -156,6 +165,8 @@ class KalmanLocalModel(LocalModel):
             Ap, Bp, _ = self.prior.linearize(s, a)
         K = self.gain
         Al, Bl, _ = self.linear.linearize(s, a)
+        if self.residual_fit:  # the fit is a correction of the prior: z = ŝ'_prior + fit
+            Al, Bl = Ap + Al, Bp + Bl
         A = Ap + K @ (Al - Ap)
         B = Bp + K @ (Bl - Bp)
         return A, B, mean - A @ s - B @ a
@@ -180,6 +191,8 @@ class KalmanLocalModel(LocalModel):
             P = Ap @ prior.P @ Ap.T + prior.p_floor * _I  # eq. (14): P_{t+1|t} = F P_{t|t} Fᵀ
         x = np.concatenate([s, a])
         z = self.linear.mean_x(x)  # eq. (12)
+        if self.residual_fit:
+            z = z + s_prior
         if self.R_fixed is not None:
             R = self.R_fixed
         elif self.r_mode == "blr":

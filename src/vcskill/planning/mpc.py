@@ -180,15 +180,25 @@ EXPLORATION_ENERGY_WEIGHT = 0.1
 """Weight of the predicted largest possible potential energy (eq. 6) in the cost."""
 EXPLORATION_INITIAL_ACTION = (0.0, 0.0, 0.0, -0.8, -0.5, -0.95)
 """First warm start and trust-region centre: a soft lateral and rotational, moderate vertical spring."""
+EXPLORATION_ETA = (0.99, 0.5, 0.99)
+"""Clamping probabilities η of the planning prior (13): the peg slides along y inside the hole, so η_y < 1."""
+
+
+def exploration_model(task: TaskConfig, n: int = 5) -> LocalModel:
+    """KLMF as the exploration planner uses it: η of EXPLORATION_ETA, the fit on the prior's residual."""
+    from vcskill.models import KalmanLocalModel
+
+    return KalmanLocalModel(task, n=n, eta=np.asarray(EXPLORATION_ETA, dtype=float), residual_fit=True)
 
 
 def exploration_mpc(task: TaskConfig, model: LocalModel | None = None, horizon: int = 1, **options) -> MPCPolicy:
     """π^MPC as MGE uses it: one-step iLQG on KLMF (n = 5), the prior while R_fitting fills."""
-    from vcskill.models import KalmanLocalModel, SpringPrior
+    from vcskill.models import SpringPrior
 
     floor = np.asarray(EXPLORATION_STIFFNESS_FLOOR, dtype=float)
     low = np.concatenate([-np.ones(3), 2.0 * floor - 1.0])
     cost = TaskCost(task, action_weights=EXPLORATION_ACTION_WEIGHTS, energy_weight=EXPLORATION_ENERGY_WEIGHT)
     options = {"action_low": low, "cost": cost, "initial_action": np.array(EXPLORATION_INITIAL_ACTION)} | options
-    model = model if model is not None else KalmanLocalModel(task, n=5)
-    return MPCPolicy(model, task, horizon=horizon, prior=SpringPrior(task), **options)
+    eta = np.asarray(EXPLORATION_ETA, dtype=float)
+    model = model if model is not None else exploration_model(task)
+    return MPCPolicy(model, task, horizon=horizon, prior=SpringPrior(task, eta=eta), **options)

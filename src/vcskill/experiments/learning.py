@@ -1,0 +1,91 @@
+"""One learning run of the Fig. 4 / Table II / Fig. 5 sweep: train, then test robustness, then
+collect the LPPR events. A sweep job (see ``sweep.py``): ``training_job(params, out_dir)``.
+
+A job killed mid-run continues from the run's latest checkpoint when the sweep is started again
+(the agents' resume reproduces the uninterrupted run exactly).
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from vcskill.experiments.robustness import ANGLES_DEG, run_trial, seeded_starts
+
+#: Methods of the sweep and how the paper names them.
+METHOD_LABELS = {
+    "ddpg": "DDPG",
+    "imr": "DDPG-ImR",
+    "mge": "DDPG-MGE",
+    "td3": "TD3",
+    "sac": "SAC",
+    "mge-td3": "TD3-MGE",
+    "mge-sac": "SAC-MGE",
+    "imr-td3": "TD3-ImR",
+    "imr-sac": "SAC-ImR",
+}
+TABLE2_SEED_OFFSET = 10_000
+"""Run r meets the Table II starts of seed TABLE2_SEED_OFFSET + r, whatever its method."""
+
+
+def _trainer(params: dict, run_dir: Path):
+    from vcskill.agents import checkpoint as ckpt
+    from vcskill.agents.config import TrainConfig
+    from vcskill.agents.files import atomic_write_text
+    from vcskill.agents.training import Trainer, read_run_config
+
+    config = TrainConfig.from_dict({"tensorboard": False, **params.get("overrides", {}),
+                                    "method": params["method"], "seed": params["seed"],
+                                    "episodes": params["episodes"], "eval_every": params.get("eval_every", 5)})
+    if run_dir.exists():
+        try:
+            ckpt.latest_checkpoint(run_dir)
+            return Trainer.from_checkpoint(read_run_config(run_dir), run_dir)
+        except (FileNotFoundError, ValueError):
+            shutil.rmtree(run_dir)  # an interrupted start with nothing to resume
+    run_dir.mkdir(parents=True)
+    trainer = Trainer.fresh(config, run_dir)
+    atomic_write_text(run_dir / ckpt.CONFIG_FILE, config.to_toml())
+    return trainer
+
+
+def training_job(params: dict, out_dir: Path) -> dict:
+    """Train one (method, seed); test it at e_w = 0…9°; return the curves, Table II trials and LPPR events.
+
+    params: method, seed, episodes, eval_every (default 5), overrides (TrainConfig fields, optional).
+    """
+    import torch
+
+    torch.set_num_threads(1)
+    trainer = _trainer(params, Path(out_dir) / "run")
+    result = trainer.run(plot=True)
+    env = trainer.env
+    events = [
+        {key: event[key] for key in ("before", "after", "next", "rounds", "inside_after_one", "epsilon")}
+        for event in env.lppr_events
+    ]
+    # Table II: one deterministic trial per angle (seeded sign and offset), as in the paper's §IV.C
+    starts = seeded_starts(env.task, ANGLES_DEG, 1, TABLE2_SEED_OFFSET + int(params["seed"]))
+    table2 = [
+        run_trial(env, lambda obs, info: trainer.deterministic_policy(obs), row[0]) for row in starts
+    ]
+    records = result.records
+    return {
+        "method": params["method"],
+        "seed": params["seed"],
+        "returns": [r.episode_return for r in records],
+        "lengths": [r.length for r in records],
+        "successes": [bool(r.success) for r in records],
+        "overloads": [r.overloads for r in records],
+        "eval_episodes": [r.episode for r in records if r.eval_success is not None],
+        "eval_success": [r.eval_success for r in records if r.eval_success is not None],
+        "episodes_to_90_rolling": result.episodes_to_90_rolling,
+        "episodes_to_90_eval": result.episodes_to_90_eval,
+        "wall_time_s": result.wall_time_s,
+        "steps": int(np.sum([r.length for r in records])),
+        "table2": table2,
+        "lppr_events": events,
+        "lppr_count": int(np.sum([r.lppr_events for r in records])),
+    }
