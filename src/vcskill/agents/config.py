@@ -70,6 +70,9 @@ class TrainConfig:
     # --- MGE (Algorithm 1) ---
     mge_episodes: int = 10
     """I: the first I episodes act with the MPC on KLMF (+ the same noise)."""
+    mge_warmup_steps: int = 0
+    """Extra gradient steps on the MPC's transitions when the actor takes over (0 = the paper's
+    Algorithm 1; our reading of "primary training ... to achieve a warm start", §III.B)."""
     model_n: int = 5
     """n, FIFO length of R_fitting (KLMF)."""
     mpc_horizon: int = 1
@@ -128,7 +131,7 @@ class TrainConfig:
         for name in ("buffer_size", "batch_size", "gradient_steps", "train_starts", "model_n", "mpc_horizon",
                      "imr_rollout_length", "imr_buffer_size", "imr_start_window", "eval_starts", "checkpoint_every"):
             _integer(self, name, 1)
-        for name in ("mge_episodes", "imr_rollouts_per_step", "eval_every"):
+        for name in ("mge_episodes", "mge_warmup_steps", "imr_rollouts_per_step", "eval_every"):
             _integer(self, name, 0)
         k_max = self.task.stiffness_limit if isinstance(self.task, TaskConfig) else None
         if not (isinstance(self.mpc_min_stiffness, tuple) and len(self.mpc_min_stiffness) == 3

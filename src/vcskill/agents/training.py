@@ -192,6 +192,9 @@ class Trainer:
         if self.imagination is not None:
             self.imagination.reset(obs)
         feed_explorer = self.explorer is not None and self.explorer.active(episode)
+        if self.explorer is not None and episode == self.explorer.episodes and config.mge_warmup_steps:
+            # the actor takes over: warm start it on the MPC's experience first
+            model.train(gradient_steps=config.mge_warmup_steps, batch_size=config.batch_size)
         counts = dict(mpc=0, actor=0, stored=0, skipped=0, synthetic=0, overloads=0)
         total, length = 0.0, 0
         while True:

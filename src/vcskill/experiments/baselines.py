@@ -43,6 +43,20 @@ def baseline_controller(name: str, env: PegInHoleEnv) -> tuple[Callable, Callabl
     raise ValueError(f"unknown baseline {name!r}; choose from {BASELINES}")
 
 
+def baseline_job(params: dict, out_dir) -> dict:
+    """Sweep job: a non-learned controller on the starts the learned runs 0…runs−1 meet in Table II."""
+    from vcskill.experiments.learning import TABLE2_SEED_OFFSET
+
+    env = PegInHoleEnv()
+    act, reset = baseline_controller(params["name"], env)
+    angles = params.get("angles", ANGLES_DEG)
+    trials = []
+    for run in range(int(params["runs"])):
+        for row in seeded_starts(env.task, angles, 1, TABLE2_SEED_OFFSET + run):
+            trials.append(run_trial(env, act, row[0], reset))
+    return {"name": params["name"], "trials": trials}
+
+
 def baseline_trials(name: str, trials: int = 10, seed: int = 0, angles=ANGLES_DEG) -> list[dict]:
     env = PegInHoleEnv()
     act, reset = baseline_controller(name, env)

@@ -1,36 +1,158 @@
-"""Reproduce the paper's experiments and write CSV, Markdown and PNG files beside the paper's numbers.
+"""Reproduce the paper's experiments; CSV, Markdown and PNG files with the paper's numbers beside ours.
 
   vcskill reproduce table1 [--tuples 1000] [--seed S] [--out DIR]
-      one-step prediction accuracy of Prior, Linear, Average (NIW) and KLMF (paper Table I),
-      plus an ablation over n and η on a separate tuning seed.
+      one-step prediction accuracy of Prior, Linear, Average (NIW) and KLMF (Table I), and an
+      ablation over n and η on a separate tuning seed.
+  vcskill reproduce {fig4,table2,fig5,all} [--runs 10] [--episodes 110] [--methods ddpg,imr,mge,td3,sac]
+                    [--workers N] [--ray ADDRESS] [--out DIR] [--quick]
+      a sweep of (method, seed) training runs — a local process pool by default, Ray with --ray
+      (an address, or "local") — then Fig. 4 (learning curves), Table II (success against the
+      initial angle, with the non-learned rows) and Fig. 5 (LPPR events of the MGE runs).
+      Finished runs are cached under OUT/runs: an interrupted sweep resumes, a finished one is
+      not recomputed. --quick: 2 runs × 6 episodes × (ddpg, mge), 200 Table I tuples.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import time
 from pathlib import Path
 
-TARGETS = ("table1",)
+TARGETS = ("table1", "fig4", "table2", "fig5", "all")
+DEFAULT_METHODS = ("ddpg", "imr", "mge", "td3", "sac")
+QUICK = {"runs": 2, "episodes": 6, "methods": ("ddpg", "mge"), "tuples": 200, "eval_every": 3}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("target", choices=TARGETS, help="which experiment")
-    parser.add_argument("--tuples", type=int, default=1000, help="table1: (s, a, s') tuples to collect (default 1000)")
-    parser.add_argument("--seed", type=int, default=0, help="evaluation seed (the ablation uses seed + 1000)")
+    from vcskill.experiments.sweep import default_workers
+
+    parser.add_argument("target", choices=TARGETS, help="which experiment ('all': every one)")
+    parser.add_argument("--tuples", type=int, default=1000, help="table1: (s, a, s') tuples (default 1000)")
+    parser.add_argument("--seed", type=int, default=0, help="table1: evaluation seed (the ablation uses seed + 1000)")
     parser.add_argument("--no-ablation", action="store_true", help="table1: skip the n × η ablation")
+    parser.add_argument("--runs", type=int, default=10, help="independent training runs per method (default 10)")
+    parser.add_argument("--episodes", type=int, default=110, help="training episodes per run (default 110)")
+    parser.add_argument("--methods", default=",".join(DEFAULT_METHODS),
+                        help=f"comma-separated methods (default {','.join(DEFAULT_METHODS)})")
+    parser.add_argument("--angles", default="0:9", help="table2: |e_w| in degrees, A:B[:STEP] or A,B,C (default 0:9)")
+    parser.add_argument("--eval-every", type=int, default=5,
+                        help="deterministic evaluation every N episodes during training (default 5)")
+    parser.add_argument("--workers", type=int, default=default_workers(),
+                        help=f"local worker processes (default: cores = {default_workers()})")
+    parser.add_argument("--ray", metavar="ADDRESS", default=None,
+                        help="run the sweep on Ray ('local' or a cluster address; needs vcskill[ray])")
     parser.add_argument("--out", type=Path, default=Path("results"), help="output folder (default: results/)")
+    parser.add_argument("--quick", action="store_true", help="a small smoke-sized reproduction")
+
+
+def parse_methods(spec) -> list[str]:
+    from vcskill.experiments.learning import METHOD_LABELS
+
+    names = [m.strip() for m in (spec.split(",") if isinstance(spec, str) else spec) if m.strip()]
+    unknown = [m for m in names if m not in METHOD_LABELS]
+    if not names or unknown:
+        raise ValueError(f"--methods: unknown {unknown or spec!r}; choose from {', '.join(METHOD_LABELS)}")
+    if len(set(names)) != len(names):
+        raise ValueError(f"--methods: a method is named twice in {spec!r}")
+    return names
+
+
+def parse_table2_angles(spec: str) -> list[float]:
+    from vcskill.agents.evaluate import parse_angles
+
+    angles = parse_angles(spec)
+    if any(a < 0 or a >= 15 for a in angles):
+        raise ValueError(f"--angles: |e_w| must lie in [0°, 15°) (the workspace), got {spec!r}")
+    return angles
+
+
+def _check(args: argparse.Namespace) -> None:
+    for name in ("runs", "episodes", "workers", "tuples"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"--{name}: must be at least 1, got {getattr(args, name)}")
+    if args.tuples < 10:
+        raise ValueError(f"--tuples must be at least 10, got {args.tuples}")
+    if args.eval_every < 0:
+        raise ValueError(f"--eval-every: must be ≥ 0, got {args.eval_every}")
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.target == "table1":
+    if args.quick:
+        for key, value in QUICK.items():
+            setattr(args, key, value)
+    _check(args)
+    methods = parse_methods(args.methods)
+    angles = parse_table2_angles(args.angles)
+    args.out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    timing = {}
+    if args.target in ("table1", "all"):
         from vcskill.experiments.table1 import run_table1
 
-        if args.tuples < 10:
-            raise ValueError(f"--tuples must be at least 10, got {args.tuples}")
-        result = run_table1(args.out, n_tuples=args.tuples, seed=args.seed, ablation=not args.no_ablation)
+        t0 = time.perf_counter()
+        result = run_table1(args.out / "table1", n_tuples=args.tuples, seed=args.seed, ablation=not args.no_ablation)
+        timing["table1_s"] = time.perf_counter() - t0
         for row in result["rows"]:
             wr = "  –  " if row["winning_rate"] is None else f"{row['winning_rate']:.3f}"
-            print(f"{row['model']:<15} winning rate {wr}  mean error {row['mean_error']:.4f}  "
+            print(f"{row['model']:<20} winning rate {wr}  mean error {row['mean_error']:.4f}  "
                   f"std {row['error_std']:.4f}")
-        print(f"wrote {args.out / 'table1.csv'}, {args.out / 'table1.md'}, {args.out / 'table1_errors.png'}")
+        print(f"wrote {args.out / 'table1'}/table1.{{csv,md}}, table1_errors.png")
+    if args.target != "table1":
+        timing.update(_learning(args, methods, angles))
+    timing["total_s"] = time.perf_counter() - started
+    timing["workers"] = 1 if args.ray else args.workers
+    (args.out / "timing.json").write_text(json.dumps(timing, indent=1))
+    print(f"wall time {timing['total_s']:.0f} s; results in {args.out}/")
     return 0
+
+
+def _learning(args, methods: list[str], angles: list[float]) -> dict:
+    import numpy as np
+
+    from vcskill.experiments import analysis
+    from vcskill.experiments.baselines import BASELINES
+    from vcskill.experiments.sweep import Job, run_sweep
+    from vcskill.task import TaskConfig
+
+    jobs = [
+        Job(f"{method}/seed-{seed}", "vcskill.experiments.learning:training_job",
+            {"method": method, "seed": seed, "episodes": args.episodes, "eval_every": args.eval_every,
+             "angles": angles})
+        for method in methods for seed in range(args.runs)
+    ]
+    if args.target in ("table2", "all"):
+        jobs += [Job(f"baseline/{name.replace(' ', '-').replace('(', '').replace(')', '')}",
+                     "vcskill.experiments.baselines:baseline_job", {"name": name, "runs": args.runs, "angles": angles})
+                 for name in BASELINES]
+    t0 = time.perf_counter()
+    records = run_sweep(jobs, args.out / "runs", workers=args.workers, ray_address=args.ray,
+                        description="training runs")
+    sweep_s = time.perf_counter() - t0
+    failed = [k for k, r in records.items() if r["status"] != "done"]
+    if failed:
+        print(f"{len(failed)} job(s) failed (see OUT/runs/<job>/failed.json); rerun to retry: {', '.join(failed)}")
+    runs: dict[str, list[dict]] = {m: [] for m in methods}
+    baselines: dict[str, list[dict]] = {}
+    for key, record in records.items():
+        if record["status"] != "done":
+            continue
+        result = record["result"]
+        if key.startswith("baseline/"):
+            baselines[result["name"]] = result["trials"]
+        else:
+            runs[result["method"]].append(result)
+    runs = {m: sorted(r, key=lambda x: x["seed"]) for m, r in runs.items() if r}
+    if not runs:
+        raise ValueError("no training run finished; nothing to analyse")
+    if args.target in ("fig4", "all"):
+        analysis.fig4(runs, args.out, eval_every=args.eval_every)
+        print(f"wrote {args.out}/fig4.{{png,md}}, fig4_summary.csv, fig4_curves.csv")
+    if args.target in ("table2", "all"):
+        analysis.table2(runs, args.out, baselines)
+        print(f"wrote {args.out}/table2.{{png,md,csv}}")
+    if args.target in ("fig5", "all"):
+        force_limit = np.asarray(TaskConfig().force_limit)
+        analysis.fig5(runs, args.out, force_limit, method="mge" if "mge" in runs else next(iter(runs)))
+        print(f"wrote {args.out}/fig5.{{png,md}}, fig5_summary.csv, fig5_events.csv")
+    return {"sweep_s": sweep_s, "jobs": len(jobs), "failed": len(failed)}

@@ -54,7 +54,8 @@ def _trainer(params: dict, run_dir: Path):
 def training_job(params: dict, out_dir: Path) -> dict:
     """Train one (method, seed); test it at e_w = 0…9°; return the curves, Table II trials and LPPR events.
 
-    params: method, seed, episodes, eval_every (default 5), overrides (TrainConfig fields, optional).
+    params: method, seed, episodes, eval_every (default 5), angles (Table II |e_w|, default 0…9°),
+    overrides (TrainConfig fields, optional).
     """
     import torch
 
@@ -67,7 +68,8 @@ def training_job(params: dict, out_dir: Path) -> dict:
         for event in env.lppr_events
     ]
     # Table II: one deterministic trial per angle (seeded sign and offset), as in the paper's §IV.C
-    starts = seeded_starts(env.task, ANGLES_DEG, 1, TABLE2_SEED_OFFSET + int(params["seed"]))
+    angles = params.get("angles", ANGLES_DEG)
+    starts = seeded_starts(env.task, angles, 1, TABLE2_SEED_OFFSET + int(params["seed"]))
     table2 = [
         run_trial(env, lambda obs, info: trainer.deterministic_policy(obs), row[0]) for row in starts
     ]

@@ -1,0 +1,284 @@
+"""Fig. 4, Table II and Fig. 5 from the records of a learning sweep (``learning.training_job``).
+
+Every function takes ``runs``: {method: [job result dict, one per seed]} and writes CSV, Markdown
+and PNG files; the paper's numbers stand beside ours where it reports them.
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+
+from vcskill.experiments.learning import METHOD_LABELS
+from vcskill.experiments.robustness import ANGLES_DEG, PAPER_TABLE2
+
+PAPER_LPPR = {"overloads": 816, "episodes": 1100, "recovered_in_one_step": 1.0, "inside_next_step": 1.0}
+
+
+def _label(method: str) -> str:
+    return METHOD_LABELS.get(method, method)
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    if not rows:
+        return
+    tmp = path.with_suffix(".csv.tmp")
+    with tmp.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    tmp.replace(path)
+
+
+def _save(fig, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    tmp = path.with_name(path.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(path)
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _fmt(value, digits=2) -> str:
+    return "–" if value is None or (isinstance(value, float) and np.isnan(value)) else f"{value:.{digits}f}"
+
+
+# --- Fig. 4 -----------------------------------------------------------------------------------
+def rolling_success(successes: list[bool], window: int = 10) -> np.ndarray:
+    s = np.asarray(successes, dtype=float)
+    return np.array([s[max(0, i - window + 1): i + 1].mean() for i in range(len(s))])
+
+
+def episodes_to_rolling(successes: list[bool], level: float = 0.9, window: int = 10) -> int | None:
+    """First episode (1-based) whose full window of training success reaches ``level``."""
+    r = rolling_success(successes, window)
+    hits = [i + 1 for i in range(window - 1, len(r)) if r[i] >= level - 1e-12]
+    return hits[0] if hits else None
+
+
+def fig4(runs: dict[str, list[dict]], out: Path, eval_every: int = 5) -> dict:
+    """Mean ± std training return per episode, the std curve, episodes to 90 %, AUC, Mann–Whitney."""
+    from scipy.stats import mannwhitneyu
+
+    plt = _pyplot()
+    summary_rows, curves = [], {}
+    for method, results in runs.items():
+        returns = np.array([r["returns"] for r in results], dtype=float)  # (runs, episodes)
+        curves[method] = returns
+        to90_eval = [r["episodes_to_90_eval"] for r in results]
+        to90_roll = [episodes_to_rolling(r["successes"]) for r in results]
+        reached = [e for e in to90_eval if e is not None]
+        n_eps = returns.shape[1]
+        # unreached runs count as "more than the budget" for the median and the test
+        censored = np.array([e if e is not None else n_eps + 1 for e in to90_eval], dtype=float)
+        summary_rows.append({
+            "method": _label(method),
+            "runs": len(results),
+            "reached_90_eval": len(reached),
+            "episodes_to_90_eval_median": float(np.median(censored)),
+            "episodes_to_90_eval_q25": float(np.percentile(censored, 25)),
+            "episodes_to_90_eval_q75": float(np.percentile(censored, 75)),
+            "reached_90_rolling": sum(e is not None for e in to90_roll),
+            "auc_mean_return": float(returns.mean()),
+            "final_eval_success_mean": float(np.mean([r["eval_success"][-1] if r["eval_success"] else np.nan
+                                                      for r in results])),
+            "training_successes_mean": float(np.mean([sum(r["successes"]) for r in results])),
+            "steps_mean": float(np.mean([r["steps"] for r in results])),
+            "wall_time_s_mean": float(np.mean([r["wall_time_s"] for r in results])),
+            "_censored": censored,
+        })
+    reference = "mge" if "mge" in runs else None
+    for row, method in zip(summary_rows, runs, strict=True):
+        row["mann_whitney_p_vs_mge"] = None
+        if reference and method != reference:
+            mge_row = summary_rows[list(runs).index(reference)]
+            if np.ptp(np.concatenate([row["_censored"], mge_row["_censored"]])) > 0:
+                row["mann_whitney_p_vs_mge"] = float(
+                    mannwhitneyu(mge_row["_censored"], row["_censored"], alternative="less").pvalue)
+    for row in summary_rows:
+        row.pop("_censored")
+    _write_csv(out / "fig4_summary.csv", summary_rows)
+    curve_rows = []
+    for method, returns in curves.items():
+        for e in range(returns.shape[1]):
+            curve_rows.append({"method": _label(method), "episode": e + 1, "mean_return": returns[:, e].mean(),
+                               "std_return": returns[:, e].std()})
+    _write_csv(out / "fig4_curves.csv", curve_rows)
+
+    fig, (ax_mean, ax_std) = plt.subplots(1, 2, figsize=(12, 4.2))
+    for method, returns in curves.items():
+        episodes = np.arange(1, returns.shape[1] + 1)
+        mean, std = returns.mean(axis=0), returns.std(axis=0)
+        (line,) = ax_mean.plot(episodes, mean, label=_label(method), lw=1.6)
+        ax_mean.fill_between(episodes, mean - std, mean + std, color=line.get_color(), alpha=0.15)
+        ax_std.plot(episodes, std, label=_label(method), lw=1.6)
+    runs_n = len(next(iter(runs.values())))
+    ax_mean.set_title(f"(a) training return, mean ± std over {runs_n} runs")
+    ax_std.set_title("(b) standard deviation of the return")
+    for ax in (ax_mean, ax_std):
+        ax.set_xlabel("episode")
+        ax.grid(alpha=0.3)
+    ax_mean.set_ylabel("return")
+    ax_mean.legend(fontsize=8)
+    fig.tight_layout()
+    _save(fig, out / "fig4.png")
+
+    lines = [
+        "| method | runs | reached 90 % (eval) | episodes to 90 % (median [IQR]; unreached = budget + 1) "
+        "| reached 90 % (rolling) | mean return (AUC / episode) | final eval success | p (MGE faster) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in summary_rows:
+        lines.append(
+            f"| {r['method']} | {r['runs']} | {r['reached_90_eval']} | {r['episodes_to_90_eval_median']:.0f} "
+            f"[{r['episodes_to_90_eval_q25']:.0f}, {r['episodes_to_90_eval_q75']:.0f}] | {r['reached_90_rolling']} "
+            f"| {r['auc_mean_return']:.2f} | {_fmt(r['final_eval_success_mean'])} "
+            f"| {_fmt(r['mann_whitney_p_vs_mge'], 3)} |"
+        )
+    text = "\n".join(lines) + "\n"
+    (out / "fig4.md").write_text(
+        "# Fig. 4 — learning speed\n\n![Fig. 4](fig4.png)\n\n" + text
+        + f"\n90 % by deterministic evaluation (every {eval_every} episodes, 10 fixed starts from the training range); "
+        "rolling: 10-episode window of training success. p: one-sided Mann–Whitney U, MGE needs fewer episodes.\n"
+    )
+    return {"rows": summary_rows, "markdown": text}
+
+
+# --- Table II ---------------------------------------------------------------------------------
+def table2(runs: dict[str, list[dict]], out: Path, baselines: dict[str, list[dict]] | None = None) -> dict:
+    """Success rate per method and |e_w|, ours beside the paper's; a heat map."""
+    plt = _pyplot()
+    rows = []
+    for method, results in runs.items():
+        trials = [t for r in results for t in r["table2"]]
+        rows.append({"method": _label(method), "kind": "learned", **_rates(trials)})
+    for name, trials in (baselines or {}).items():
+        rows.append({"method": name, "kind": "non-learned", **_rates(trials)})
+    for name, values in PAPER_TABLE2.items():
+        rows.append({"method": f"{name} (paper)", "kind": "paper",
+                     **{f"{a}°": v for a, v in zip(ANGLES_DEG, values, strict=True)}})
+    _write_csv(out / "table2.csv", rows)
+    header = "| method | " + " | ".join(f"{a}°" for a in ANGLES_DEG) + " |"
+    lines = [header, "|---|" + "---|" * len(ANGLES_DEG)]
+    for r in rows:
+        cells = " | ".join(_fmt(r.get(f"{a}°"), 1) for a in ANGLES_DEG)
+        lines.append(f"| {r['method']} | {cells} |")
+    text = "\n".join(lines) + "\n"
+    matrix = np.array([[np.nan if r.get(f"{a}°") is None else r[f"{a}°"] for a in ANGLES_DEG] for r in rows])
+    fig, ax = plt.subplots(figsize=(8, 0.45 * len(rows) + 1.2))
+    im = ax.imshow(matrix, cmap="viridis", vmin=0, vmax=1, aspect="auto")
+    ax.set_xticks(range(len(ANGLES_DEG)), [f"{a}°" for a in ANGLES_DEG])
+    ax.set_yticks(range(len(rows)), [r["method"] for r in rows], fontsize=8)
+    for i in range(matrix.shape[0]):
+        for j in range(matrix.shape[1]):
+            if not np.isnan(matrix[i, j]):
+                ax.text(j, i, f"{matrix[i, j]:.1f}", ha="center", va="center", fontsize=7,
+                        color="white" if matrix[i, j] < 0.6 else "black")
+    ax.set_xlabel("initial angle error e_w")
+    ax.set_title("Table II — success rate")
+    fig.colorbar(im, ax=ax, fraction=0.03)
+    fig.tight_layout()
+    _save(fig, out / "table2.png")
+    (out / "table2.md").write_text("# Table II — success rate against the initial angle error\n\n"
+                                   "![Table II](table2.png)\n\n" + text)
+    return {"rows": rows, "markdown": text}
+
+
+def _rates(trials: list[dict]) -> dict:
+    by_angle: dict[int, list[bool]] = {}
+    for t in trials:
+        by_angle.setdefault(int(round(abs(t["angle_deg"]))), []).append(bool(t["success"]))
+    return {f"{a}°": (float(np.mean(by_angle[a])) if a in by_angle else None) for a in ANGLES_DEG}
+
+
+# --- Fig. 5 -----------------------------------------------------------------------------------
+def fig5(runs: dict[str, list[dict]], out: Path, force_limit: np.ndarray, method: str = "mge") -> dict:
+    """Every LPPR event of the ``method`` runs: counts, one-step recovery share, 3D plot against the box."""
+    plt = _pyplot()
+    results = runs.get(method, [])
+    events = [e for r in results for e in r["lppr_events"]]
+    steps = sum(r["steps"] for r in results)
+    episodes = sum(len(r["returns"]) for r in results)
+    lim = np.asarray(force_limit, dtype=float)
+    counts = {}
+    for e in events:
+        before = np.asarray(e["before"]) / lim
+        for i, dof in enumerate("xyw"):
+            if abs(before[i]) > 1:
+                key = f"{dof}{'+' if before[i] > 0 else '−'}"
+                counts[key] = counts.get(key, 0) + 1
+    inside_one = [bool(e["inside_after_one"]) for e in events if e["inside_after_one"] is not None]
+    with_next = [e for e in events if e["next"] is not None]
+    inside_next = [bool(np.all(np.abs(np.asarray(e["next"])) <= lim)) for e in with_next]
+    summary = {
+        "method": _label(method),
+        "runs": len(results),
+        "episodes": episodes,
+        "steps": steps,
+        "overloads": len(events),
+        "per_1000_steps": 1000.0 * len(events) / steps if steps else float("nan"),
+        "recovered_in_one_step": float(np.mean(inside_one)) if inside_one else float("nan"),
+        "inside_at_next_step": float(np.mean(inside_next)) if inside_next else float("nan"),
+        "events_with_next_step": len(with_next),
+        **{f"overloads_{k}": v for k, v in sorted(counts.items())},
+    }
+    _write_csv(out / "fig5_summary.csv", [summary])
+    _write_csv(out / "fig5_events.csv", [
+        {"before_fx": e["before"][0], "before_fy": e["before"][1], "before_mw": e["before"][2],
+         "after_fx": e["after"][0], "after_fy": e["after"][1], "after_mw": e["after"][2],
+         "next_fx": None if e["next"] is None else e["next"][0],
+         "next_fy": None if e["next"] is None else e["next"][1],
+         "next_mw": None if e["next"] is None else e["next"][2], "rounds": e["rounds"]}
+        for e in events
+    ])
+
+    fig = plt.figure(figsize=(12, 5.5))
+    for k, (title, start_key, end_key) in enumerate([("(a) LPPR: overload → recovered", "before", "after"),
+                                                      ("(b) the next step", "after", "next")]):
+        ax = fig.add_subplot(1, 2, k + 1, projection="3d")
+        _draw_box(ax, lim)
+        for e in events:
+            if e[end_key] is None:
+                continue
+            p, q = np.asarray(e[start_key]), np.asarray(e[end_key])
+            ax.quiver(*p, *(q - p), color="tab:blue", lw=0.8, arrow_length_ratio=0.15)
+        ax.set_xlabel("f_x [N]")
+        ax.set_ylabel("f_y [N]")
+        ax.set_zlabel("m_w [N·m]")
+        ax.set_title(title)
+    fig.tight_layout()
+    _save(fig, out / "fig5.png")
+    paper = PAPER_LPPR
+    text = (
+        "| | ours | paper |\n|---|---|---|\n"
+        f"| overloads (LPPR events) | {len(events)} in {episodes} episodes ({summary['per_1000_steps']:.1f} per "
+        f"1000 steps) | {paper['overloads']} in {paper['episodes']} episodes |\n"
+        f"| brought inside the limits in one step | {_fmt(summary['recovered_in_one_step'], 3)} | all |\n"
+        f"| stayed inside at the next step | {_fmt(summary['inside_at_next_step'], 3)} "
+        f"(of {len(with_next)} with a next step) | all |\n"
+        f"| overloads per DOF and direction | {', '.join(f'{k}: {v}' for k, v in sorted(counts.items())) or '–'} "
+        "| all but +y |\n"
+    )
+    (out / "fig5.md").write_text(f"# Fig. 5 — LPPR events of the {_label(method)} runs\n\n![Fig. 5](fig5.png)\n\n"
+                                 + text)
+    return {"summary": summary, "markdown": text}
+
+
+def _draw_box(ax, lim: np.ndarray) -> None:
+    """The legal wrench box [−f^Lmt, f^Lmt] as a wireframe (the paper's yellow cube)."""
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * lim
+    for i in range(8):
+        for j in range(i + 1, 8):
+            if np.sum(corners[i] != corners[j]) == 1:
+                ax.plot(*zip(corners[i], corners[j], strict=True), color="goldenrod", lw=1)
