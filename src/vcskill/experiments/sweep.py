@@ -140,3 +140,22 @@ def _run_ray(jobs: list[Job], root: Path, address: str, bar) -> list[dict]:
             pending.pop(ref)
             bar.update(1)
     return results
+
+
+def rollout_job(params: dict, out_dir: Path) -> dict:
+    """A small deterministic job on the real simulator (seeded random actions), for checking backends:
+    every backend must return the same numbers for the same params."""
+    import numpy as np
+
+    from vcskill.env import PegInHoleEnv
+
+    env = PegInHoleEnv()
+    rng = np.random.default_rng(params["seed"])
+    obs, _ = env.reset(seed=params["seed"])
+    total = 0.0
+    for _ in range(int(params.get("steps", 20))):
+        obs, reward, terminated, truncated, _ = env.step(rng.uniform(-1, 1, 6))
+        total += reward
+        if terminated or truncated:
+            obs, _ = env.reset()
+    return {"return": total, "final_obs": [float(x) for x in obs], "pid": os.getpid()}
