@@ -10,7 +10,7 @@ from vcskill.cli import main
 from vcskill.experiments.sweep import Job, run_sweep
 
 EXPECTED = [
-    "table1/table1.csv", "table1/table1.md", "table1/table1_errors.png",
+    "table1.csv", "table1.md", "table1_errors.png", "table1_ablation.csv",
     "fig4.png", "fig4.md", "fig4_summary.csv", "fig4_curves.csv",
     "table2.png", "table2.md", "table2.csv",
     "fig5.png", "fig5.md", "fig5_summary.csv", "fig5_events.csv", "timing.json",

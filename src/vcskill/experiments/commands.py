@@ -91,13 +91,13 @@ def run(args: argparse.Namespace) -> int:
         from vcskill.experiments.table1 import run_table1
 
         t0 = time.perf_counter()
-        result = run_table1(args.out / "table1", n_tuples=args.tuples, seed=args.seed, ablation=not args.no_ablation)
+        result = run_table1(args.out, n_tuples=args.tuples, seed=args.seed, ablation=not args.no_ablation)
         timing["table1_s"] = time.perf_counter() - t0
         for row in result["rows"]:
             wr = "  –  " if row["winning_rate"] is None else f"{row['winning_rate']:.3f}"
             print(f"{row['model']:<20} winning rate {wr}  mean error {row['mean_error']:.4f}  "
                   f"std {row['error_std']:.4f}")
-        print(f"wrote {args.out / 'table1'}/table1.{{csv,md}}, table1_errors.png")
+        print(f"wrote {args.out}/table1.{{csv,md}}, table1_errors.png, table1_ablation.csv")
     if args.target != "table1":
         timing.update(_learning(args, methods, angles))
     timing["total_s"] = time.perf_counter() - started

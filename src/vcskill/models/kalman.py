@@ -32,9 +32,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from vcskill.models.base import LocalModel
-from vcskill.models.linear import DEFAULT_VAR, LinearGaussianFit, as_vector, check_count
-from vcskill.models.prior import SpringPrior
+from vcskill.models.fusion import PriorAndFit
+from vcskill.models.linear import DEFAULT_VAR, as_vector
 from vcskill.task import ACT_DIM, OBS_DIM, TaskConfig
 
 _I = np.eye(OBS_DIM)
@@ -51,7 +50,7 @@ def _fixed(M, name: str) -> np.ndarray | None:
     return 0.5 * (M + M.T)
 
 
-class KalmanLocalModel(LocalModel):
+class KalmanLocalModel(PriorAndFit):
     """KLMF (eqs. 12, 14, 17, 18): prior prediction corrected toward the linear fit by K.
 
     Parameters
@@ -98,12 +97,7 @@ class KalmanLocalModel(LocalModel):
             raise ValueError(f"p_mode: must be 'one_step' or 'propagated', got {p_mode!r}")
         if r_mode not in ("blr", "conditional"):
             raise ValueError(f"r_mode: must be 'blr' or 'conditional', got {r_mode!r}")
-        self.prior = SpringPrior(task, eta=eta, n=n, default_var=default_var, p_floor=p_floor)
-        self.linear = LinearGaussianFit(n=n, ridge=ridge, noise_floor=noise_floor, fallback_var=default_var)
-        self.n = self.linear.n
-        self.min_samples = self.n if min_samples is None else check_count(min_samples, "min_samples")
-        if self.min_samples > self.n:
-            raise ValueError(f"min_samples: must be ≤ n = {self.n}, got {self.min_samples}")
+        self._init_parts(task, n, eta, ridge, noise_floor, p_floor, default_var, min_samples)
         self.p_mode = p_mode
         self.residual_fit = bool(residual_fit)
         # residual_fit: eq. (12) is fitted to the prior's residual s' − ŝ'_prior(s, a), so z = ŝ'_prior + fit.
@@ -119,25 +113,15 @@ class KalmanLocalModel(LocalModel):
 
     # --- LocalModel ------------------------------------------------------------------------
     def update(self, s, a, s_next) -> None:
-        self.prior.update(s, a, s_next)  # feeds P (the prior's own error)
-        if self.residual_fit:
-            s, a = as_vector(s, OBS_DIM, "s"), as_vector(a, ACT_DIM, "a")
-            s_next = as_vector(s_next, OBS_DIM, "s_next") - self.prior.mean(s, a)
-        self.linear.update(s, a, s_next)  # feeds R_fitting for z, R (12)
+        if not self.residual_fit:
+            return super().update(s, a, s_next)
+        s, a = as_vector(s, OBS_DIM, "s"), as_vector(a, ACT_DIM, "a")
+        self.prior.update(s, a, s_next)
+        self.linear.update(s, a, as_vector(s_next, OBS_DIM, "s_next") - self.prior.mean(s, a))
 
     def reset(self) -> None:
-        self.prior.reset()
-        self.linear.reset()
+        super().reset()
         self.gain = np.zeros((OBS_DIM, OBS_DIM))
-
-    @property
-    def ready(self) -> bool:
-        return self.linear.ready
-
-    @property
-    def fusing(self) -> bool:
-        """True when predictions fuse (buffer ≥ min_samples); otherwise the prior alone."""
-        return self.linear.n_samples >= self.min_samples
 
     def predict(self, s, a) -> tuple[np.ndarray, np.ndarray]:
         """Posterior mean ŝ_{t+1} (13,) and covariance P_{t+1} (13, 13) of eq. (17)."""

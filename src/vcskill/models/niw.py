@@ -37,27 +37,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from vcskill.models.base import LocalModel
+from vcskill.models.fusion import PriorAndFit
 from vcskill.models.linear import (
     DEFAULT_VAR,
     IN_DIM,
-    LinearGaussianFit,
     as_vector,
-    check_count,
     check_nonneg,
 )
-from vcskill.models.prior import SpringPrior
 from vcskill.task import ACT_DIM, OBS_DIM, TaskConfig
 
 
-def _min_samples(value, n: int) -> int:
-    m = n if value is None else check_count(value, "min_samples")
-    if m > n:
-        raise ValueError(f"min_samples: must be ≤ n = {n}, got {m}")
-    return m
-
-
-class NIWLocalModel(LocalModel):
+class NIWLocalModel(PriorAndFit):
     """NIW ("Average") fusion of the spring prior and the buffer statistics, conditioned as (12).
 
     Parameters
@@ -101,34 +91,21 @@ class NIWLocalModel(LocalModel):
             if isinstance(input_cov, str):
                 raise ValueError(f"input_cov: must be 'empirical' or a positive number, got {input_cov!r}")
             input_cov = check_nonneg(input_cov, "input_cov", positive=True)
-        self.prior = SpringPrior(task, eta=eta, n=n, default_var=default_var, p_floor=p_floor)
-        self.linear = LinearGaussianFit(n=n, ridge=ridge, fallback_var=default_var)  # the buffer
-        self.n = self.linear.n
+        self._init_parts(task, n, eta, ridge, 1e-4, p_floor, default_var, min_samples)  # the fit's default floor
         self.m = check_nonneg(m, "m")
         self.n0 = check_nonneg(n0, "n0")
         self.ridge = self.linear.ridge
         self.mean_mode = mean
         self.input_cov = input_cov
-        self.min_samples = _min_samples(min_samples, self.n)
         self._fit: tuple | None = None
 
     def update(self, s, a, s_next) -> None:
-        self.prior.update(s, a, s_next)
-        self.linear.update(s, a, s_next)
+        super().update(s, a, s_next)
         self._fit = None
 
     def reset(self) -> None:
-        self.prior.reset()
-        self.linear.reset()
+        super().reset()
         self._fit = None
-
-    @property
-    def ready(self) -> bool:
-        return self.linear.ready
-
-    @property
-    def fusing(self) -> bool:
-        return self.linear.n_samples >= self.min_samples
 
     def fit(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(W (13, 19), c (13,), cov (13, 13)): s' ~ N(W x + c, cov) from the NIW posterior."""
@@ -183,7 +160,7 @@ class NIWLocalModel(LocalModel):
         return W[:, :OBS_DIM].copy(), W[:, OBS_DIM:].copy(), c.copy()
 
 
-class WeightedAverageModel(LocalModel):
+class WeightedAverageModel(PriorAndFit):
     """ŝ = (1 − w)·ŝ_prior + w·z: the prior (13) and the linear fit (12) averaged with weight w.
 
     A Kalman update (17) with the constant gain K = w·I: w = 0 is the prior, w = 1 Linear,
@@ -208,26 +185,7 @@ class WeightedAverageModel(LocalModel):
         if w > 1:
             raise ValueError(f"weight: must lie in [0, 1], got {weight!r}")
         self.weight = w
-        self.prior = SpringPrior(task, eta=eta, n=n, default_var=default_var, p_floor=p_floor)
-        self.linear = LinearGaussianFit(n=n, ridge=ridge, noise_floor=noise_floor, fallback_var=default_var)
-        self.n = self.linear.n
-        self.min_samples = _min_samples(min_samples, self.n)
-
-    def update(self, s, a, s_next) -> None:
-        self.prior.update(s, a, s_next)
-        self.linear.update(s, a, s_next)
-
-    def reset(self) -> None:
-        self.prior.reset()
-        self.linear.reset()
-
-    @property
-    def ready(self) -> bool:
-        return self.linear.ready
-
-    @property
-    def fusing(self) -> bool:
-        return self.linear.n_samples >= self.min_samples
+        self._init_parts(task, n, eta, ridge, noise_floor, p_floor, default_var, min_samples)
 
     def predict(self, s, a) -> tuple[np.ndarray, np.ndarray]:
         s = as_vector(s, OBS_DIM, "s")
