@@ -742,3 +742,21 @@ def test_connection_cap_refuses_the_excess_and_recovers():
         env = RemotePegInHoleEnv(server.url)
         env.reset(seed=0)
         env.close()
+
+
+def test_vcskill_train_runs_end_to_end_through_the_bridge(tmp_path):
+    """`vcskill train --robot` learns over a real socket; the remote run's log equals an in-process run's."""
+    import csv
+
+    from vcskill.cli import main
+
+    with SimServer(port=0) as server:
+        url = f"tcp://{server.address[0]}:{server.address[1]}"
+        args = ["train", "--method", "ddpg", "--episodes", "3", "--seed", "4", "--no-tensorboard", "--quiet"]
+        assert main([*args, "--robot", url, "--out", str(tmp_path / "remote")]) == 0
+    assert main([*args, "--out", str(tmp_path / "local")]) == 0
+    remote = list(csv.DictReader((tmp_path / "remote" / "episodes.csv").open()))
+    local = list(csv.DictReader((tmp_path / "local" / "episodes.csv").open()))
+    assert len(remote) == 3 and (tmp_path / "remote" / "policy.zip").exists()
+    keys = ("episode_return", "length", "success", "overloads")
+    assert [[r[k] for k in keys] for r in remote] == [[r[k] for k in keys] for r in local]

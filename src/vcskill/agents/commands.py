@@ -21,7 +21,7 @@ from vcskill.agents.config import METHODS
 
 #: TrainConfig fields settable from the command line: flag dest -> field
 _OVERRIDES = {"method": "method", "episodes": "episodes", "seed": "seed", "eval_every": "eval_every",
-              "checkpoint_every": "checkpoint_every", "mge_episodes": "mge_episodes"}
+              "checkpoint_every": "checkpoint_every", "mge_episodes": "mge_episodes", "robot": "robot"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -34,6 +34,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--eval-every", type=int, metavar="N", help="deterministic evaluation every N episodes (0 off)")
     parser.add_argument("--checkpoint-every", type=int, metavar="K", help="checkpoint every K episodes (default 10)")
     parser.add_argument("--mge-episodes", type=int, metavar="I", help="episodes driven by the MPC (MGE; default 10)")
+    parser.add_argument("--robot", metavar="tcp://HOST:PORT",
+                        help="train on a robot behind the socket bridge (e.g. `vcskill serve-sim`), not in-process")
+    parser.add_argument("--token", help="the robot's access token (default: $VCSKILL_ROBOT_TOKEN; never saved)")
     parser.add_argument("--no-tensorboard", action="store_true", help="do not write TensorBoard events")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -41,9 +44,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from vcskill.cli import UsageError
 
+    if args.token:
+        import os
+
+        from vcskill.bridge.protocol import TOKEN_ENV_VAR
+
+        os.environ[TOKEN_ENV_VAR] = args.token  # read by the remote env, kept out of the run's config
     if args.resume:
         given = [f"--{name.replace('_', '-')}" for name in ("method", "seed", "out", "config", "eval_every",
-                                                             "checkpoint_every", "mge_episodes")
+                                                             "checkpoint_every", "mge_episodes", "robot")
                  if getattr(args, name) is not None] + (["--no-tensorboard"] if args.no_tensorboard else [])
         if given:
             raise UsageError(f"--resume continues a run with its own config; only --episodes may be given "

@@ -100,6 +100,10 @@ class TrainConfig:
     """Rollouts start from one of the last this-many real states of the episode."""
 
     # --- environment ---
+    robot: str = ""
+    """'' trains on the embedded simulator; 'tcp://host:port' on a robot behind the socket bridge
+    (docs/protocol.md; the token comes from $VCSKILL_ROBOT_TOKEN). Resuming such a run restores the
+    learner exactly, the robot only as it stands; periodic evaluations still run in the simulator."""
     on_overload: str = "recover"
     """PegInHoleEnv overload mode: 'recover' (LPPR at the next reset) or 'continue'."""
     task: TaskConfig = field(default_factory=TaskConfig)
@@ -140,6 +144,15 @@ class TrainConfig:
                 and (k_max is None or all(k <= m for k, m in zip(self.mpc_min_stiffness, k_max, strict=True)))):
             raise ConfigError("mpc_min_stiffness", "must be three stiffnesses within [0, k^Lmt] "
                               f"(N/m, N/m, N·m/rad), got {self.mpc_min_stiffness!r}")
+        if not isinstance(self.robot, str):
+            raise ConfigError("robot", f"must be '' or 'tcp://host:port', got {self.robot!r}")
+        if self.robot:
+            from vcskill.bridge.protocol import parse_robot_url
+
+            try:
+                parse_robot_url(self.robot)
+            except ValueError as exc:
+                raise ConfigError("robot", str(exc)) from None
         if self.mpc_settings not in MPC_SETTINGS:
             raise ConfigError("mpc_settings", f"must be one of {MPC_SETTINGS}, got {self.mpc_settings!r}")
         if self.on_overload not in ON_OVERLOAD:

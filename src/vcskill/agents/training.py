@@ -47,6 +47,7 @@ from vcskill.agents.runlog import (
     rolling_success,
     write_csv,
 )
+from vcskill.bridge.client import RemotePegInHoleEnv
 from vcskill.env import PegInHoleEnv
 
 LOG_FILE = "episodes.csv"
@@ -121,7 +122,10 @@ class Trainer:
     @classmethod
     def fresh(cls, config: TrainConfig, out_dir: Path) -> Trainer:
         th.set_num_threads(1)
-        env = PegInHoleEnv(config.task, on_overload=config.on_overload)
+        if config.robot:
+            env = RemotePegInHoleEnv(config.robot, task=config.task, on_overload=config.on_overload)
+        else:
+            env = PegInHoleEnv(config.task, on_overload=config.on_overload)
         model = make_algorithm(config, env.observation_space, env.action_space,
                                _make_logger(out_dir, config.tensorboard))  # seeds numpy, random, torch
         seeds = np.random.SeedSequence(config.seed).spawn(2)
@@ -329,7 +333,7 @@ class Trainer:
             result.curve_path = self.out_dir / CURVE_FILE
             plot_learning_curve(result.curve_path, self.records, f"{config.method}, seed {config.seed}",
                                 mge_episodes=config.mge_episodes if config.mechanism == "mge" else 0)
-        events = [dict(e) for e in self.env.lppr_events]
+        events = [dict(e) for e in getattr(self.env, "lppr_events", ())]  # a remote robot keeps its own
         atomic_write_text(self.out_dir / LPPR_FILE, json.dumps(events))
         summary = {
             "method": config.method, "seed": config.seed, "episodes": len(self.records),

@@ -76,6 +76,8 @@ class RemotePegInHoleEnv(gym.Env):
         on_overload: str | None = None,
         render_mode: str | None = None,
     ):
+        self._init_args = dict(robot=robot, timeout=timeout, connect_timeout=connect_timeout,
+                               normalized=normalized, task=task, on_overload=on_overload)
         self.host, self.port = parse_robot_url(robot)
         self.url = robot
         for name, value in (("timeout", timeout), ("connect_timeout", connect_timeout)):
@@ -127,6 +129,14 @@ class RemotePegInHoleEnv(gym.Env):
                 self.task.action_low.astype(self.dtype), self.task.action_high.astype(self.dtype), dtype=self.dtype
             )
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(OBS_DIM,), dtype=self.dtype)
+
+    # --- pickling (training checkpoints): a real robot's state cannot be saved, only how to reach it.
+    # The token is not written to disk; an unpickled env reads it from $VCSKILL_ROBOT_TOKEN again.
+    def __getstate__(self) -> dict:
+        return {"init_args": self._init_args}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(**state["init_args"])
 
     # the local env's action conversion, so that both clip and convert identically
     encode_action = PegInHoleEnv.encode_action
