@@ -121,6 +121,19 @@ def online_errors(episodes: list[Episode], factories: dict[str, Callable]) -> tu
     return np.linalg.norm(residuals, axis=2), steps
 
 
+def controller_markdown(errors: np.ndarray, names: list[str], episodes: list[Episode]) -> str:
+    """Mean error by the exploring controller that produced the tuples: where each model is good."""
+    kinds = np.concatenate([[e.controller] * len(e.s) for e in episodes])
+    present = [k for k in ("heuristic", "push", "random") if np.any(kinds == k)]
+    lines = ["**Mean error by exploring controller** (push: constant stiffness, mostly in contact; "
+             "heuristic: lift, rotate in free space, push; random: uniform actions)", "",
+             "| model | " + " | ".join(f"{k} ({int(np.sum(kinds == k))})" for k in present) + " |",
+             "|---|" + "---|" * len(present)]
+    for j, name in enumerate(names):
+        lines.append(f"| {name} | " + " | ".join(f"{errors[kinds == k, j].mean():.4f}" for k in present) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def component_markdown(residuals: np.ndarray, names: list[str]) -> str:
     """Mean error norm of each block of eq. (8): which part of the state a model gets wrong."""
     blocks = {"e": slice(0, 3), "f": slice(3, 6), "Δf": slice(6, 9), "Δx": slice(9, 12), "ξ": slice(12, 13)}
@@ -249,6 +262,7 @@ def run_table1(
         "a plain 50/50 average, KLMF with eq. (14)'s propagated P or eq. (12)'s R, and KLMF fitted to the "
         "prior's residual (docs/models.md).\n",
         component_markdown(residuals, names),
+        controller_markdown(errors, names, episodes),
     ]
     result = {"rows": rows, "rows_full_buffer": rows_full, "n_tuples": len(errors), "episodes": len(episodes)}
     if ablation:
