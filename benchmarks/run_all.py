@@ -13,4 +13,5 @@ for path in sorted(here.glob("bench_*.py")):
     if names and path.stem.removeprefix("bench_") not in names:
         continue
     print(f"\n=== {path.stem} ===", flush=True)
+    sys.argv = [str(path)]  # each benchmark parses its own (default) options
     runpy.run_path(str(path), run_name="__main__")

@@ -93,6 +93,9 @@ def fig4(runs: dict[str, list[dict]], out: Path, eval_every: int = 5) -> dict:
             "auc_mean_return": float(returns.mean()),
             "final_eval_success_mean": float(np.mean([r["eval_success"][-1] if r["eval_success"] else np.nan
                                                       for r in results])),
+            "eval_success_auc": float(np.mean([np.mean(r["eval_success"]) if r["eval_success"] else np.nan
+                                               for r in results])),
+            "_eval_auc": np.array([np.mean(r["eval_success"]) if r["eval_success"] else np.nan for r in results]),
             "training_successes_mean": float(np.mean([sum(r["successes"]) for r in results])),
             "steps_mean": float(np.mean([r["steps"] for r in results])),
             "wall_time_s_mean": float(np.mean([r["wall_time_s"] for r in results])),
@@ -101,13 +104,18 @@ def fig4(runs: dict[str, list[dict]], out: Path, eval_every: int = 5) -> dict:
     reference = "mge" if "mge" in runs else None
     for row, method in zip(summary_rows, runs, strict=True):
         row["mann_whitney_p_vs_mge"] = None
+        row["mann_whitney_p_eval_auc"] = None
         if reference and method != reference:
             mge_row = summary_rows[list(runs).index(reference)]
             if np.ptp(np.concatenate([row["_censored"], mge_row["_censored"]])) > 0:
                 row["mann_whitney_p_vs_mge"] = float(
                     mannwhitneyu(mge_row["_censored"], row["_censored"], alternative="less").pvalue)
+            a, b = mge_row["_eval_auc"], row["_eval_auc"]
+            if np.all(np.isfinite(a)) and np.all(np.isfinite(b)) and np.ptp(np.concatenate([a, b])) > 0:
+                row["mann_whitney_p_eval_auc"] = float(mannwhitneyu(a, b, alternative="greater").pvalue)
     for row in summary_rows:
         row.pop("_censored")
+        row.pop("_eval_auc")
     _write_csv(out / "fig4_summary.csv", summary_rows)
     curve_rows = []
     for method, returns in curves.items():
@@ -116,13 +124,24 @@ def fig4(runs: dict[str, list[dict]], out: Path, eval_every: int = 5) -> dict:
                                "std_return": returns[:, e].std()})
     _write_csv(out / "fig4_curves.csv", curve_rows)
 
-    fig, (ax_mean, ax_std) = plt.subplots(1, 2, figsize=(12, 4.2))
+    fig, (ax_mean, ax_std, ax_eval) = plt.subplots(1, 3, figsize=(17, 4.4))
     for method, returns in curves.items():
         episodes = np.arange(1, returns.shape[1] + 1)
         mean, std = returns.mean(axis=0), returns.std(axis=0)
         (line,) = ax_mean.plot(episodes, mean, label=_label(method), lw=1.6)
         ax_mean.fill_between(episodes, mean - std, mean + std, color=line.get_color(), alpha=0.15)
         ax_std.plot(episodes, std, label=_label(method), lw=1.6)
+        evals = [r for r in runs[method] if r["eval_success"]]
+        if evals and all(r["eval_episodes"] == evals[0]["eval_episodes"] for r in evals):
+            success = np.array([r["eval_success"] for r in evals], dtype=float)
+            m, sd = success.mean(axis=0), success.std(axis=0)
+            ax_eval.plot(evals[0]["eval_episodes"], m, color=line.get_color(), lw=1.6, label=_label(method))
+            ax_eval.fill_between(evals[0]["eval_episodes"], np.clip(m - sd, 0, 1), np.clip(m + sd, 0, 1),
+                                 color=line.get_color(), alpha=0.12)
+    ax_eval.set_title("(c) deterministic success on 10 fixed starts, mean ± std")
+    ax_eval.set_xlabel("episode")
+    ax_eval.set_ylim(-0.02, 1.02)
+    ax_eval.grid(alpha=0.3)
     runs_n = len(next(iter(runs.values())))
     ax_mean.set_title(f"(a) training return, mean ± std over {runs_n} runs")
     ax_std.set_title("(b) standard deviation of the return")
@@ -136,21 +155,24 @@ def fig4(runs: dict[str, list[dict]], out: Path, eval_every: int = 5) -> dict:
 
     lines = [
         "| method | runs | reached 90 % (eval) | episodes to 90 % (median [IQR]; unreached = budget + 1) "
-        "| reached 90 % (rolling) | mean return (AUC / episode) | final eval success | p (MGE faster) |",
-        "|---|---|---|---|---|---|---|---|",
+        "| reached 90 % (rolling) | mean return (AUC / episode) | mean eval success (AUC) | final eval success "
+        "| p (MGE faster) | p (MGE higher eval AUC) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in summary_rows:
         lines.append(
             f"| {r['method']} | {r['runs']} | {r['reached_90_eval']} | {r['episodes_to_90_eval_median']:.0f} "
             f"[{r['episodes_to_90_eval_q25']:.0f}, {r['episodes_to_90_eval_q75']:.0f}] | {r['reached_90_rolling']} "
-            f"| {r['auc_mean_return']:.2f} | {_fmt(r['final_eval_success_mean'])} "
-            f"| {_fmt(r['mann_whitney_p_vs_mge'], 3)} |"
+            f"| {r['auc_mean_return']:.2f} | {_fmt(r['eval_success_auc'])} | {_fmt(r['final_eval_success_mean'])} "
+            f"| {_fmt(r['mann_whitney_p_vs_mge'], 3)} | {_fmt(r['mann_whitney_p_eval_auc'], 4)} |"
         )
     text = "\n".join(lines) + "\n"
     (out / "fig4.md").write_text(
         "# Fig. 4 — learning speed\n\n![Fig. 4](fig4.png)\n\n" + text
         + f"\n90 % by deterministic evaluation (every {eval_every} episodes, 10 fixed starts from the training range); "
-        "rolling: 10-episode window of training success. p: one-sided Mann–Whitney U, MGE needs fewer episodes.\n"
+        "rolling: 10-episode window of training success (for MGE it includes the I = 10 MPC episodes). "
+        "p: one-sided Mann–Whitney U over runs — MGE needs fewer episodes; MGE has the higher mean evaluation "
+        "success.\n"
     )
     return {"rows": summary_rows, "markdown": text}
 
