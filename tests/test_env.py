@@ -122,3 +122,20 @@ def test_reward_terms_sum_and_signs(physical_env):
     assert terms["displacement"] == pytest.approx(1.0, abs=1e-3)  # moved down 1 mm = Δy_lmt
     assert terms["stiffness"] == pytest.approx(-0.1)  # ‖k/k_lmt‖∞ = 1, w_stf = 0.1
     assert terms["end"] == 0.0
+
+
+def test_step_that_does_not_settle_ends_with_sim_error(env, monkeypatch):
+    env.reset(seed=0)
+    robot = env.unwrapped.robot
+    original = robot.step
+
+    def creeping(reference, stiffness):
+        result = original(reference, stiffness)
+        result.settled = False
+        result.residual = 10 * robot.physics.settle_residual_tol  # far from equilibrium at the cap
+        return result
+
+    monkeypatch.setattr(robot, "step", creeping)
+    obs, reward, terminated, truncated, info = env.step(np.zeros(6))
+    assert "did not settle" in info["sim_error"] and truncated and not terminated
+    assert np.all(np.isfinite(obs)) and np.isfinite(reward)

@@ -315,9 +315,13 @@ def random_points(seed, count):
         yield s, rng.uniform(-1.0, 1.0, ACT_DIM)
 
 
-@pytest.mark.parametrize("temperature", [0.01, 0.1])
-def test_task_cost_derivatives_match_finite_differences(temperature):
-    cost = TaskCost(TaskConfig(), temperature=temperature, progress_weight=0.3)
+@pytest.mark.parametrize("temperature, shaped", [(0.01, False), (0.1, False), (0.01, True)])
+def test_task_cost_derivatives_match_finite_differences(temperature, shaped):
+    # shaped: the exploration planner's trust region around a centre and the eq. (6) energy term
+    extra = {"action_weights": (0.2, 0.0, 0.2, 0.5, 0.5, 0.5), "energy_weight": 0.1} if shaped else {}
+    cost = TaskCost(TaskConfig(), temperature=temperature, progress_weight=0.3, **extra)
+    if shaped:
+        cost.action_center[3:] = (-0.8, -0.5, -0.95)
     for s, a in random_points(1, 25):
         g_s, h_s = cost.state_cost_derivatives(s)
         np.testing.assert_allclose(g_s, central_gradient(cost.state_cost, s, 1e-6), rtol=1e-5, atol=1e-6)
