@@ -21,6 +21,9 @@ from pathlib import Path
 
 TARGETS = ("table1", "fig4", "table2", "fig5", "all")
 DEFAULT_METHODS = ("ddpg", "imr", "mge", "td3", "sac")
+#: Seconds per 110-episode run measured in the full sweep (docs/results.md): the sweep starts the longest first.
+RUN_COST_S = {"sac": 78.0, "mge-sac": 78.0, "imr-sac": 80.0, "imr": 39.0, "mge": 38.0, "td3": 36.0, "mge-td3": 38.0,
+              "imr-td3": 40.0, "ddpg": 24.0}
 QUICK = {"runs": 2, "episodes": 6, "methods": ("ddpg", "mge"), "tuples": 200, "eval_every": 3}
 
 
@@ -118,12 +121,13 @@ def _learning(args, methods: list[str], angles: list[float]) -> dict:
     jobs = [
         Job(f"{method}/seed-{seed}", "vcskill.experiments.learning:training_job",
             {"method": method, "seed": seed, "episodes": args.episodes, "eval_every": args.eval_every,
-             "angles": angles})
+             "angles": angles}, cost=RUN_COST_S.get(method, 40.0))
         for method in methods for seed in range(args.runs)
     ]
     if args.target in ("table2", "all"):
         jobs += [Job(f"baseline/{name.replace(' ', '-').replace('(', '').replace(')', '')}",
-                     "vcskill.experiments.baselines:baseline_job", {"name": name, "runs": args.runs, "angles": angles})
+                     "vcskill.experiments.baselines:baseline_job", {"name": name, "runs": args.runs, "angles": angles},
+                     cost=0.5 * args.runs)
                  for name in BASELINES]
     t0 = time.perf_counter()
     records = run_sweep(jobs, args.out / "runs", workers=args.workers, ray_address=args.ray,

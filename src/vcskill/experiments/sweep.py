@@ -28,6 +28,8 @@ class Job:
     fn: str
     """``"module:function"`` to call as ``function(params, out_dir)``."""
     params: dict = field(default_factory=dict)
+    cost: float = 1.0
+    """Expected run time (any unit): jobs start longest first, so a sweep does not end on a long tail."""
 
 
 def default_workers() -> int:
@@ -89,7 +91,7 @@ def run_sweep(
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
     records = {job.key: rec for job in jobs if (rec := cached(job, root)) is not None}
-    todo = [job for job in jobs if job.key not in records]
+    todo = sorted((job for job in jobs if job.key not in records), key=lambda job: -job.cost)  # LPT order
     workers = workers or default_workers()
     if workers < 1:
         raise ValueError(f"workers must be at least 1, got {workers}")
