@@ -90,3 +90,18 @@ def test_settled_penetration_and_wrench_balance():
     robot = env.unwrapped.robot
     balance = robot.sensed_wrench() + robot.contact_wrench()
     assert np.max(np.abs(balance)) < 0.1, f"|K e + contact wrench| = {np.max(np.abs(balance)):.3f}, expected < 0.1 N"
+
+
+def test_start_places_the_tip_with_a_compliance_centre_offset():
+    """With the hinge c above the tip, the tip (not qpos) starts on the axis, the start gap above the mouth."""
+    import math
+
+    from vcskill.env import start_height
+
+    task = TaskConfig(compliance_center_mm=50.0)
+    env = PegInHoleEnv(task)
+    for angle in (-6.0, 0.0, 6.0):
+        env.reset(seed=0, options={"angle_deg": angle, "offset_mm": 0.0})
+        tip = env.unwrapped.robot.tip_position
+        expected_y = start_height(task, math.radians(angle)) + task.start_gap_mm * 1e-3
+        np.testing.assert_allclose(tip, [0.0, expected_y], atol=1e-9, err_msg=f"{angle}°")

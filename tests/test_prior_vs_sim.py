@@ -1,8 +1,8 @@
 """The clamped-spring prior (13) against the simulator where its assumption holds: a peg on the floor."""
 
 import numpy as np
-
 from tests.test_physics import _push_to_floor
+
 from vcskill.env import PegInHoleEnv
 from vcskill.models import SpringPrior
 from vcskill.task import TaskConfig, normalize_action, normalize_obs

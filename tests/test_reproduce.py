@@ -13,7 +13,7 @@ EXPECTED = [
     "table1.csv", "table1.md", "table1_errors.png", "table1_ablation.csv",
     "fig4.png", "fig4.md", "fig4_summary.csv", "fig4_curves.csv",
     "table2.png", "table2.md", "table2.csv",
-    "fig5.png", "fig5.md", "fig5_summary.csv", "fig5_events.csv", "timing.json",
+    "fig5.png", "fig5.md", "fig5_summary.csv", "fig5_events.csv", "timing_all.json",
 ]
 
 
@@ -74,3 +74,17 @@ def test_bad_methods_or_angles_are_clear_errors(tmp_path, capsys, flag, value, m
     assert main(["reproduce", "table2", flag, value, "--out", str(tmp_path)]) == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "runs").exists()  # nothing was started
+
+
+def test_a_training_job_with_new_parameters_is_not_served_from_the_old_run(tmp_path):
+    job = {"method": "ddpg", "seed": 0, "episodes": 2, "eval_every": 0, "angles": [0.0]}
+    first = run_sweep([Job("ddpg/seed-0", "vcskill.experiments.learning:training_job", job)], tmp_path,
+                      workers=1, show_progress=False)["ddpg/seed-0"]
+    longer = run_sweep([Job("ddpg/seed-0", "vcskill.experiments.learning:training_job", {**job, "episodes": 3})],
+                       tmp_path, workers=1, show_progress=False)["ddpg/seed-0"]
+    assert len(first["result"]["returns"]) == 2 and len(longer["result"]["returns"]) == 3
+    # extending continues the same run: its first two episodes are the ones already trained
+    assert longer["result"]["returns"][:2] == first["result"]["returns"]
+    shorter = run_sweep([Job("ddpg/seed-0", "vcskill.experiments.learning:training_job", {**job, "episodes": 1})],
+                        tmp_path, workers=1, show_progress=False)["ddpg/seed-0"]
+    assert len(shorter["result"]["returns"]) == 1

@@ -35,13 +35,18 @@ def test_overloaded_spring_force_after_reduction_is_at_the_squared_ratio(x, e, k
     np.testing.assert_array_equal(x_d_new[~over], x_d[~over])
 
 
-@given(pose3, vec3, st.lists(st.floats(0, 1), min_size=3, max_size=3).map(np.array))
-def test_potential_energy_bound(x, e, eps):
-    # eq. (6): max(p') = ε² max(p) with max(p) = ½ k_lmt e²
+@given(pose3, vec3, stiff3)
+def test_potential_energy_bound(x, e, k):
+    """eq. (6): after LPPR the spring's energy, at any stiffness within k^Lmt, is at most ε² max(p)."""
+    k = np.minimum(k, TASK.stiffness_limit)
     x_d = x + e * 1e-3
-    e_new = apply_reduction(x_d, x, eps) - x
-    p, p_new = max_potential_energy(x_d - x, TASK.stiffness_limit), max_potential_energy(e_new, TASK.stiffness_limit)
-    np.testing.assert_allclose(p_new, eps**2 * p, rtol=1e-7, atol=1e-18)
+    f = k * (x_d - x)
+    x_d_new, eps, _ = lppr(x_d, x, f, TASK.force_limit)
+    energy_after = 0.5 * k * (x_d_new - x) ** 2  # the spring as it is, k ≤ k^Lmt
+    bound = eps**2 * max_potential_energy(x_d - x, TASK.stiffness_limit)
+    assert np.all(energy_after <= bound * (1 + 1e-9) + 1e-18)
+    # and the reduction itself: e' = ε e (eq. 5)
+    np.testing.assert_allclose(apply_reduction(x_d, x, eps) - x, eps * (x_d - x), rtol=1e-6, atol=1e-15)
 
 
 @settings(max_examples=10, deadline=None)

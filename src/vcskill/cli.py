@@ -20,8 +20,7 @@ COMMANDS = {
 }
 
 
-class UsageError(Exception):
-    """Bad command-line input: printed as one line, exit code 2."""
+from vcskill.errors import UsageError  # noqa: E402  (re-exported: commands raise it)
 
 
 def build_parser() -> tuple[argparse.ArgumentParser, dict]:
@@ -57,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         return int(modules[args.command].run(args) or 0)
-    except (UsageError, ValueError, FileNotFoundError) as exc:
+    except (UsageError, FileNotFoundError) as exc:  # bad input; internal failures keep their traceback
         print(f"vcskill {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -47,6 +47,9 @@ from vcskill.sim import PhysicsConfig, StiffnessRobot
 from vcskill.task import ACT_DIM, OBS_DIM, TaskConfig, denormalize_action, normalize_action, normalize_obs
 
 ON_OVERLOAD_MODES = ("recover", "continue")
+MAX_LPPR_ROUNDS = 5
+"""LPPR rounds at a recovering reset before giving up for a fresh start (one is the paper's; the
+settled peg can redistribute the wrench among DOFs, docs/task.md)."""
 
 
 class PegInHoleEnv(gym.Env):
@@ -179,8 +182,12 @@ class PegInHoleEnv(gym.Env):
         w = math.radians(angle_deg)
         self.robot.set_hole_offset(offset_mm * 1e-3)
         tip_y = start_height(t, w) + t.start_gap_mm * 1e-3
-        self.robot.place(np.array([0.0, tip_y, w]), 0.5 * t.stiffness_limit)
+        # qpos is the tip only without a compliance-centre offset c: the hinge sits c above the tip,
+        # so the tip is at q + (c sin w, c (1 − cos w))
+        c = t.compliance_center_mm * 1e-3
+        self.robot.place(np.array([-c * math.sin(w), tip_y - c * (1 - math.cos(w)), w]), 0.5 * t.stiffness_limit)
         self._recoveries_in_a_row = 0
+        self._open_event = None  # a failed recovery's event gets no "next" from an unrelated start
         return {"start": "fresh", "angle_deg": angle_deg, "offset_mm": offset_mm}
 
     def _recover(self) -> dict:
@@ -188,12 +195,16 @@ class PegInHoleEnv(gym.Env):
         before = self._last_wrench.copy()
         wrench = before
         rounds = 0
-        result = None
-        while rounds < 5 and is_overload(wrench, self.task).any():
+        epsilon = np.ones(3)
+        sim_error = None
+        while rounds < MAX_LPPR_ROUNDS and is_overload(wrench, self.task).any():
             reference, epsilon, _ = lppr(self.robot.reference, self.robot.pose, wrench, self.task.force_limit)
             result = self.robot.step(reference, self.robot.stiffness)
             wrench = result.wrench
             rounds += 1
+            sim_error = self._sim_error(result)
+            if sim_error:
+                break
         event = {
             "before": before.tolist(),
             "epsilon": epsilon.tolist(),
@@ -206,8 +217,8 @@ class PegInHoleEnv(gym.Env):
         self._open_event = event
         self._recoveries_in_a_row += 1
         self._last_wrench = wrench
-        return {"start": "recovered", "lppr_event": event, "sim_error": None if result is None or not
-                result.diverged else "diverged during LPPR recovery"}
+        return {"start": "recovered", "lppr_event": event,
+                "sim_error": None if sim_error is None else f"during LPPR recovery: {sim_error}"}
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -255,11 +266,7 @@ class PegInHoleEnv(gym.Env):
         result = self.robot.step(reference + physical[:3], physical[3:])
         self._steps += 1
 
-        sim_error = None
-        if result.diverged:
-            sim_error = "the simulation diverged"
-        elif not result.settled and result.residual > self.robot.physics.settle_residual_tol:
-            sim_error = f"the step did not settle (residual {result.residual:.3g} after {result.substeps} substeps)"
+        sim_error = self._sim_error(result)
         if sim_error:
             self.robot.place(self._prev_pose, self.robot.stiffness)
         wrench = self._sense(self.robot.sensed_wrench())
@@ -296,6 +303,14 @@ class PegInHoleEnv(gym.Env):
         )
         self._last_info = info
         return self._emit(obs), reward, terminated, truncated, info
+
+    def _sim_error(self, result) -> str | None:
+        """Why a settled step cannot be trusted, or None."""
+        if result.diverged:
+            return "the simulation diverged"
+        if not result.settled and result.residual > self.robot.physics.settle_residual_tol:
+            return f"the step did not settle (residual {result.residual:.3g} after {result.substeps} substeps)"
+        return None
 
     def _info(self, obs: np.ndarray, wrench: np.ndarray, peak: np.ndarray, clipped: bool) -> dict:
         return {

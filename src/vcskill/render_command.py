@@ -11,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+from vcskill.errors import UsageError
+
 CONTROLLERS = ("heuristic", "push")
 
 
@@ -31,7 +33,7 @@ def run(args: argparse.Namespace) -> int:
     from vcskill.env import PegInHoleEnv
 
     if args.frames < 1:
-        raise ValueError("--frames must be at least 1")
+        raise UsageError("--frames must be at least 1")
     env = PegInHoleEnv(render_mode="rgb_array")
     controller = RecoveryHeuristic(env.task) if args.controller == "heuristic" else PurePushController(env.task)
     obs, info = env.reset(seed=args.seed, options={"angle_deg": args.angle, "offset_mm": args.offset})

@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from vcskill.errors import UsageError
+
 #: Observation layout of eq. (8): name -> slice into the 13-vector.
 OBS_SLICES = {
     "e": slice(0, 3),
@@ -26,7 +28,7 @@ OBS_DIM = 13
 ACT_DIM = 6
 
 
-class ConfigError(ValueError):
+class ConfigError(UsageError):
     """A configuration field has a value that makes no physical sense."""
 
     def __init__(self, field_name: str, message: str):

@@ -15,6 +15,8 @@ from __future__ import annotations
 import argparse
 import math
 
+from vcskill.errors import UsageError
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("run", metavar="RUN", help="a run folder written by `vcskill train`, or its policy.zip")
@@ -40,16 +42,16 @@ def parse_angles(spec: str) -> list[float]:
         else:
             angles = [float(p) for p in spec.split(",") if p.strip()]
     except ValueError:
-        raise ValueError(f"--angles: cannot read {spec!r}; use A:B, A:B:STEP or A,B,C (degrees)") from None
+        raise UsageError(f"--angles: cannot read {spec!r}; use A:B, A:B:STEP or A,B,C (degrees)") from None
     if not angles or not all(math.isfinite(a) for a in angles):
-        raise ValueError(f"--angles: no finite angle in {spec!r}")
+        raise UsageError(f"--angles: no finite angle in {spec!r}")
     return angles
 
 
 def run(args: argparse.Namespace) -> int:
     angles = parse_angles(args.angles)
     if args.trials < 1:
-        raise ValueError(f"--trials: must be ≥ 1, got {args.trials}")
+        raise UsageError(f"--trials: must be ≥ 1, got {args.trials}")
     from vcskill.agents.policy import load_policy
 
     policy = load_policy(args.run)
@@ -57,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     limit = task.workspace_angle_deg
     bad = [a for a in angles if abs(a) >= limit]
     if bad:
-        raise ValueError(f"--angles: {bad} lie outside the workspace (|angle| < {limit}°)")
+        raise UsageError(f"--angles: {bad} lie outside the workspace (|angle| < {limit}°)")
     from vcskill.agents.evaluation import evaluate_angles
 
     results = evaluate_angles(policy.act, task, angles, args.trials)

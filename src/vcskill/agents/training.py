@@ -49,6 +49,7 @@ from vcskill.agents.runlog import (
 )
 from vcskill.bridge.client import RemotePegInHoleEnv
 from vcskill.env import PegInHoleEnv
+from vcskill.errors import UsageError
 
 LOG_FILE = "episodes.csv"
 CURVE_FILE = "learning_curve.png"
@@ -57,7 +58,7 @@ LPPR_FILE = "lppr_events.json"
 TENSORBOARD_DIR = "tensorboard"
 
 
-class RunDirError(ValueError):
+class RunDirError(UsageError):
     """The output or resume folder cannot be used (it holds another run, or is not a run)."""
 
 

@@ -22,6 +22,7 @@ from pathlib import Path
 
 from vcskill.bridge.protocol import DEFAULT_PORT, DEFAULT_WATCHDOG_S, MAX_MESSAGE_BYTES, TOKEN_ENV_VAR
 from vcskill.env import ON_OVERLOAD_MODES
+from vcskill.errors import UsageError
 from vcskill.task import TaskConfig
 
 
@@ -62,10 +63,13 @@ def run(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     token = args.token if args.token is not None else os.environ.get(TOKEN_ENV_VAR) or None
-    server = SimServer(
-        host=args.host, port=args.port, token=token, timeout=args.timeout, idle_timeout=args.idle_timeout,
-        max_message_bytes=args.max_message_bytes, task=load_task(args.task), on_overload=args.on_overload,
-    )
+    try:
+        server = SimServer(
+            host=args.host, port=args.port, token=token, timeout=args.timeout, idle_timeout=args.idle_timeout,
+            max_message_bytes=args.max_message_bytes, task=load_task(args.task), on_overload=args.on_overload,
+        )
+    except ValueError as exc:  # refused options (a non-loopback bind without a token, a bad task)
+        raise UsageError(str(exc)) from None
     try:
         server.start()
     except OSError as exc:

@@ -13,7 +13,9 @@ import numpy as np
 
 from vcskill.experiments.learning import METHOD_LABELS
 from vcskill.experiments.robustness import ANGLES_DEG, PAPER_TABLE2
+from vcskill.task import TaskConfig
 
+MAX_RECOVERIES = TaskConfig().max_recoveries_in_a_row
 PAPER_LPPR = {"overloads": 816, "episodes": 1100, "recovered_in_one_step": 1.0, "inside_next_step": 1.0}
 
 
@@ -232,6 +234,7 @@ def fig5(runs: dict[str, list[dict]], out: Path, force_limit: np.ndarray, method
     events = [e for r in results for e in r["lppr_events"]]
     steps = sum(r["steps"] for r in results)
     episodes = sum(len(r["returns"]) for r in results)
+    overload_steps = sum(int(np.sum(r["overloads"])) for r in results)
     lim = np.asarray(force_limit, dtype=float)
     counts = {}
     for e in events:
@@ -248,8 +251,9 @@ def fig5(runs: dict[str, list[dict]], out: Path, force_limit: np.ndarray, method
         "runs": len(results),
         "episodes": episodes,
         "steps": steps,
-        "overloads": len(events),
-        "per_1000_steps": 1000.0 * len(events) / steps if steps else float("nan"),
+        "overload_steps": overload_steps,
+        "per_1000_steps": 1000.0 * overload_steps / steps if steps else float("nan"),
+        "lppr_events": len(events),
         "recovered_in_one_step": float(np.mean(inside_one)) if inside_one else float("nan"),
         "inside_at_next_step": float(np.mean(inside_next)) if inside_next else float("nan"),
         "events_with_next_step": len(with_next),
@@ -284,8 +288,10 @@ def fig5(runs: dict[str, list[dict]], out: Path, force_limit: np.ndarray, method
     paper = PAPER_LPPR
     text = (
         "| | ours | paper |\n|---|---|---|\n"
-        f"| overloads (LPPR events) | {len(events)} in {episodes} episodes ({summary['per_1000_steps']:.1f} per "
+        f"| overloads | {overload_steps} in {episodes} episodes ({summary['per_1000_steps']:.1f} per "
         f"1000 steps) | {paper['overloads']} in {paper['episodes']} episodes |\n"
+        f"| of them recovered by LPPR (the rest: a fresh start — the run's end, or "
+        f"{MAX_RECOVERIES} recoveries in a row) | {len(events)} | all |\n"
         f"| brought inside the limits in one step | {_fmt(summary['recovered_in_one_step'], 3)} | all |\n"
         f"| stayed inside at the next step | {_fmt(summary['inside_at_next_step'], 3)} "
         f"(of {len(with_next)} with a next step) | all |\n"

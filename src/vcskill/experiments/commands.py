@@ -19,11 +19,13 @@ import json
 import time
 from pathlib import Path
 
+from vcskill.errors import UsageError
+
 TARGETS = ("table1", "fig4", "table2", "fig5", "all")
 DEFAULT_METHODS = ("ddpg", "imr", "mge", "td3", "sac")
 #: Seconds per 110-episode run measured in the full sweep (docs/results.md): the sweep starts the longest first.
 RUN_COST_S = {"sac": 78.0, "mge-sac": 78.0, "imr-sac": 80.0, "imr": 39.0, "mge": 38.0, "td3": 36.0, "mge-td3": 38.0,
-              "imr-td3": 40.0, "ddpg": 24.0}
+              "imr-td3": 40.0, "ddpg": 24.0, "mge-warm": 45.0}
 QUICK = {"runs": 2, "episodes": 6, "methods": ("ddpg", "mge"), "tuples": 200, "eval_every": 3}
 
 
@@ -55,9 +57,9 @@ def parse_methods(spec) -> list[str]:
     names = [m.strip() for m in (spec.split(",") if isinstance(spec, str) else spec) if m.strip()]
     unknown = [m for m in names if m not in METHOD_LABELS]
     if not names or unknown:
-        raise ValueError(f"--methods: unknown {unknown or spec!r}; choose from {', '.join(METHOD_LABELS)}")
+        raise UsageError(f"--methods: unknown {unknown or spec!r}; choose from {', '.join(METHOD_LABELS)}")
     if len(set(names)) != len(names):
-        raise ValueError(f"--methods: a method is named twice in {spec!r}")
+        raise UsageError(f"--methods: a method is named twice in {spec!r}")
     return names
 
 
@@ -66,18 +68,18 @@ def parse_table2_angles(spec: str) -> list[float]:
 
     angles = parse_angles(spec)
     if any(a < 0 or a >= 15 for a in angles):
-        raise ValueError(f"--angles: |e_w| must lie in [0°, 15°) (the workspace), got {spec!r}")
+        raise UsageError(f"--angles: |e_w| must lie in [0°, 15°) (the workspace), got {spec!r}")
     return angles
 
 
 def _check(args: argparse.Namespace) -> None:
     for name in ("runs", "episodes", "workers", "tuples"):
         if getattr(args, name) < 1:
-            raise ValueError(f"--{name}: must be at least 1, got {getattr(args, name)}")
+            raise UsageError(f"--{name}: must be at least 1, got {getattr(args, name)}")
     if args.tuples < 10:
-        raise ValueError(f"--tuples must be at least 10, got {args.tuples}")
+        raise UsageError(f"--tuples must be at least 10, got {args.tuples}")
     if args.eval_every < 0:
-        raise ValueError(f"--eval-every: must be ≥ 0, got {args.eval_every}")
+        raise UsageError(f"--eval-every: must be ≥ 0, got {args.eval_every}")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -105,7 +107,11 @@ def run(args: argparse.Namespace) -> int:
         timing.update(_learning(args, methods, angles))
     timing["total_s"] = time.perf_counter() - started
     timing["workers"] = 1 if args.ray else args.workers
-    (args.out / "timing.json").write_text(json.dumps(timing, indent=1))
+    # one file per target, written atomically; a rerun served from the cache says so ("computed": 0)
+    path = args.out / f"timing_{args.target}.json"
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(timing, indent=1))
+    tmp.replace(path)
     print(f"wall time {timing['total_s']:.0f} s; results in {args.out}/")
     return 0
 
@@ -115,7 +121,7 @@ def _learning(args, methods: list[str], angles: list[float]) -> dict:
 
     from vcskill.experiments import analysis
     from vcskill.experiments.baselines import BASELINES
-    from vcskill.experiments.sweep import Job, run_sweep
+    from vcskill.experiments.sweep import Job, cached, run_sweep
     from vcskill.task import TaskConfig
 
     jobs = [
@@ -129,8 +135,10 @@ def _learning(args, methods: list[str], angles: list[float]) -> dict:
                      "vcskill.experiments.baselines:baseline_job", {"name": name, "runs": args.runs, "angles": angles},
                      cost=0.5 * args.runs)
                  for name in BASELINES]
+    root = args.out / "runs"
+    already = sum(cached(job, root) is not None for job in jobs)
     t0 = time.perf_counter()
-    records = run_sweep(jobs, args.out / "runs", workers=args.workers, ray_address=args.ray,
+    records = run_sweep(jobs, root, workers=args.workers, ray_address=args.ray,
                         description="training runs")
     sweep_s = time.perf_counter() - t0
     failed = [k for k, r in records.items() if r["status"] != "done"]
@@ -148,7 +156,7 @@ def _learning(args, methods: list[str], angles: list[float]) -> dict:
             runs[result["method"]].append(result)
     runs = {m: sorted(r, key=lambda x: x["seed"]) for m, r in runs.items() if r}
     if not runs:
-        raise ValueError("no training run finished; nothing to analyse")
+        raise RuntimeError("no training run finished; nothing to analyse (see OUT/runs/*/*/failed.json)")
     if args.target in ("fig4", "all"):
         analysis.fig4(runs, args.out, eval_every=args.eval_every)
         print(f"wrote {args.out}/fig4.{{png,md}}, fig4_summary.csv, fig4_curves.csv")
@@ -159,4 +167,5 @@ def _learning(args, methods: list[str], angles: list[float]) -> dict:
         force_limit = np.asarray(TaskConfig().force_limit)
         analysis.fig5(runs, args.out, force_limit, method="mge" if "mge" in runs else next(iter(runs)))
         print(f"wrote {args.out}/fig5.{{png,md}}, fig5_summary.csv, fig5_events.csv")
-    return {"sweep_s": sweep_s, "jobs": len(jobs), "failed": len(failed)}
+    return {"sweep_s": sweep_s, "jobs": len(jobs), "computed": len(jobs) - already, "cached": already,
+            "failed": len(failed)}

@@ -25,7 +25,10 @@ METHOD_LABELS = {
     "mge-sac": "SAC-MGE",
     "imr-td3": "TD3-ImR",
     "imr-sac": "SAC-ImR",
+    "mge-warm": "DDPG-MGE + warm start",
 }
+#: Sweep names that are a method plus TrainConfig overrides (not in the paper: our variants).
+VARIANTS = {"mge-warm": ("mge", {"mge_warmup_steps": 3000})}
 TABLE2_SEED_OFFSET = 10_000
 """Run r meets the Table II starts of seed TABLE2_SEED_OFFSET + r, whatever its method."""
 
@@ -36,15 +39,24 @@ def _trainer(params: dict, run_dir: Path):
     from vcskill.agents.files import atomic_write_text
     from vcskill.agents.training import Trainer, read_run_config
 
-    config = TrainConfig.from_dict({"tensorboard": False, **params.get("overrides", {}),
-                                    "method": params["method"], "seed": params["seed"],
+    method, variant_overrides = VARIANTS.get(params["method"], (params["method"], {}))
+    config = TrainConfig.from_dict({"tensorboard": False, **variant_overrides, **params.get("overrides", {}),
+                                    "method": method, "seed": params["seed"],
                                     "episodes": params["episodes"], "eval_every": params.get("eval_every", 5)})
     if run_dir.exists():
-        try:
-            ckpt.latest_checkpoint(run_dir)
-            return Trainer.from_checkpoint(read_run_config(run_dir), run_dir)
-        except (FileNotFoundError, ValueError):
-            shutil.rmtree(run_dir)  # an interrupted start with nothing to resume
+        saved, done = None, None
+        latest = ckpt.latest_checkpoint(run_dir)
+        if latest is not None:
+            try:
+                saved, done = read_run_config(run_dir), ckpt.load_state(latest)["next_episode"]
+            except (FileNotFoundError, ValueError, KeyError):
+                saved = None
+        if saved is not None and saved.replace(episodes=config.episodes) == config and done <= config.episodes:
+            # the same run, interrupted (or extended to more episodes): continue it exactly
+            trainer = Trainer.from_checkpoint(config, run_dir)
+            atomic_write_text(run_dir / ckpt.CONFIG_FILE, config.to_toml())
+            return trainer
+        shutil.rmtree(run_dir)  # a different run's leftovers, or nothing to resume from
     run_dir.mkdir(parents=True)
     trainer = Trainer.fresh(config, run_dir)
     atomic_write_text(run_dir / ckpt.CONFIG_FILE, config.to_toml())

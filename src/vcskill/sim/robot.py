@@ -63,7 +63,7 @@ class StiffnessRobot:
         self.stiffness = np.zeros(3)
 
     def _hinge_inertia(self) -> float:
-        # inertia about the hinge axis, including the parallel-axis term when the centre is offset
+        # the inertial frame sits on the hinge (model.py), so this is the inertia about the hinge axis
         return float(self.physics.peg_inertia)
 
     # --- state ----------------------------------------------------------------
