@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch as th
 
-from vcskill.agents.files import atomic_write_text
+from vcskill.files import atomic_write_text
 
 CHECKPOINTS = "checkpoints"
 LATEST = "LATEST"

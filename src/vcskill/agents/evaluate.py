@@ -76,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
     for row in rows:
         print("  ".join(c.rjust(w) for c, w in zip(row, widths, strict=True)))
     if args.csv:
-        from vcskill.agents.files import atomic_write_text
+        from vcskill.files import atomic_write_text
 
         csv_rows = [[r.angle_deg, r.trials, r.success_rate, "" if r.mean_steps_to_insert is None
                      else r.mean_steps_to_insert, r.overload_rate, r.out_of_workspace_rate, r.timeout_rate,

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vcskill.agents.files import atomic_write_text, atomic_write_with
+from vcskill.files import atomic_write_text, atomic_write_with
 
 
 @dataclass

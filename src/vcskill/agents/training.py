@@ -35,7 +35,6 @@ from vcskill.agents import checkpoint as ckpt
 from vcskill.agents.algorithms import load_algorithm, make_algorithm, policy_actions
 from vcskill.agents.config import TrainConfig
 from vcskill.agents.evaluation import evaluate_starts, fixed_starts
-from vcskill.agents.files import atomic_write_text, atomic_write_with
 from vcskill.agents.imr import ImaginationRollouts
 from vcskill.agents.mge import ModelGuidedExploration
 from vcskill.agents.policy import POLICY_FILE
@@ -50,6 +49,7 @@ from vcskill.agents.runlog import (
 from vcskill.bridge.client import RemotePegInHoleEnv
 from vcskill.env import PegInHoleEnv
 from vcskill.errors import UsageError
+from vcskill.files import atomic_write_text, atomic_write_with
 
 LOG_FILE = "episodes.csv"
 CURVE_FILE = "learning_curve.png"

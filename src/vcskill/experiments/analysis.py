@@ -6,13 +6,14 @@ and PNG files; the paper's numbers stand beside ours where it reports them.
 
 from __future__ import annotations
 
-import csv
 from pathlib import Path
 
 import numpy as np
 
 from vcskill.experiments.learning import METHOD_LABELS
 from vcskill.experiments.robustness import ANGLES_DEG, PAPER_TABLE2
+from vcskill.experiments.table1 import write_csv
+from vcskill.files import atomic_write_text, atomic_write_with
 from vcskill.task import TaskConfig
 
 MAX_RECOVERIES = TaskConfig().max_recoveries_in_a_row
@@ -24,23 +25,15 @@ def _label(method: str) -> str:
 
 
 def _write_csv(path: Path, rows: list[dict]) -> None:
-    if not rows:
-        return
-    tmp = path.with_suffix(".csv.tmp")
-    with tmp.open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-    tmp.replace(path)
+    if rows:
+        write_csv(path, rows)
 
 
 def _save(fig, path: Path) -> None:
     import matplotlib.pyplot as plt
 
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
+    atomic_write_with(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
     plt.close(fig)
-    tmp.replace(path)
 
 
 def _pyplot():
@@ -57,18 +50,6 @@ def _fmt(value, digits=2) -> str:
 
 
 # --- Fig. 4 -----------------------------------------------------------------------------------
-def rolling_success(successes: list[bool], window: int = 10) -> np.ndarray:
-    s = np.asarray(successes, dtype=float)
-    return np.array([s[max(0, i - window + 1): i + 1].mean() for i in range(len(s))])
-
-
-def episodes_to_rolling(successes: list[bool], level: float = 0.9, window: int = 10) -> int | None:
-    """First episode (1-based) whose full window of training success reaches ``level``."""
-    r = rolling_success(successes, window)
-    hits = [i + 1 for i in range(window - 1, len(r)) if r[i] >= level - 1e-12]
-    return hits[0] if hits else None
-
-
 def fig4(runs: dict[str, list[dict]], out: Path, eval_every: int = 5) -> dict:
     """Mean ± std training return per episode, the std curve, episodes to 90 %, AUC, Mann–Whitney."""
     from scipy.stats import mannwhitneyu
@@ -79,7 +60,7 @@ def fig4(runs: dict[str, list[dict]], out: Path, eval_every: int = 5) -> dict:
         returns = np.array([r["returns"] for r in results], dtype=float)  # (runs, episodes)
         curves[method] = returns
         to90_eval = [r["episodes_to_90_eval"] for r in results]
-        to90_roll = [episodes_to_rolling(r["successes"]) for r in results]
+        to90_roll = [r["episodes_to_90_rolling"] for r in results]  # computed by the training loop
         reached = [e for e in to90_eval if e is not None]
         n_eps = returns.shape[1]
         # unreached runs count as "more than the budget" for the median and the test
@@ -169,7 +150,7 @@ def fig4(runs: dict[str, list[dict]], out: Path, eval_every: int = 5) -> dict:
             f"| {_fmt(r['mann_whitney_p_vs_mge'], 3)} | {_fmt(r['mann_whitney_p_eval_auc'], 4)} |"
         )
     text = "\n".join(lines) + "\n"
-    (out / "fig4.md").write_text(
+    atomic_write_text(out / "fig4.md",
         "# Fig. 4 — learning speed\n\n![Fig. 4](fig4.png)\n\n" + text
         + f"\n90 % by deterministic evaluation (every {eval_every} episodes, 10 fixed starts from the training range); "
         "rolling: 10-episode window of training success (for MGE it includes the I = 10 MPC episodes). "
@@ -214,7 +195,7 @@ def table2(runs: dict[str, list[dict]], out: Path, baselines: dict[str, list[dic
     fig.colorbar(im, ax=ax, fraction=0.03)
     fig.tight_layout()
     _save(fig, out / "table2.png")
-    (out / "table2.md").write_text("# Table II — success rate against the initial angle error\n\n"
+    atomic_write_text(out / "table2.md", "# Table II — success rate against the initial angle error\n\n"
                                    "![Table II](table2.png)\n\n" + text)
     return {"rows": rows, "markdown": text}
 
@@ -298,7 +279,7 @@ def fig5(runs: dict[str, list[dict]], out: Path, force_limit: np.ndarray, method
         f"| overloads per DOF and direction | {', '.join(f'{k}: {v}' for k, v in sorted(counts.items())) or '–'} "
         "| all but +y |\n"
     )
-    (out / "fig5.md").write_text(f"# Fig. 5 — LPPR events of the {_label(method)} runs\n\n![Fig. 5](fig5.png)\n\n"
+    atomic_write_text(out / "fig5.md", f"# Fig. 5 — LPPR events of the {_label(method)} runs\n\n![Fig. 5](fig5.png)\n\n"
                                  + text)
     return {"summary": summary, "markdown": text}
 

@@ -108,10 +108,9 @@ def run(args: argparse.Namespace) -> int:
     timing["total_s"] = time.perf_counter() - started
     timing["workers"] = 1 if args.ray else args.workers
     # one file per target, written atomically; a rerun served from the cache says so ("computed": 0)
-    path = args.out / f"timing_{args.target}.json"
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(timing, indent=1))
-    tmp.replace(path)
+    from vcskill.files import atomic_write_text
+
+    atomic_write_text(args.out / f"timing_{args.target}.json", json.dumps(timing, indent=1))
     print(f"wall time {timing['total_s']:.0f} s; results in {args.out}/")
     return 0
 

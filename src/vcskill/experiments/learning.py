@@ -36,8 +36,8 @@ TABLE2_SEED_OFFSET = 10_000
 def _trainer(params: dict, run_dir: Path):
     from vcskill.agents import checkpoint as ckpt
     from vcskill.agents.config import TrainConfig
-    from vcskill.agents.files import atomic_write_text
     from vcskill.agents.training import Trainer, read_run_config
+    from vcskill.files import atomic_write_text
 
     method, variant_overrides = VARIANTS.get(params["method"], (params["method"], {}))
     config = TrainConfig.from_dict({"tensorboard": False, **variant_overrides, **params.get("overrides", {}),

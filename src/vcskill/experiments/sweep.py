@@ -20,6 +20,8 @@ from dataclasses import dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
 
+from vcskill.files import atomic_write_text
+
 
 @dataclass(frozen=True)
 class Job:
@@ -37,10 +39,7 @@ def default_workers() -> int:
 
 
 def _atomic_write_json(path: Path, payload: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    tmp.write_text(json.dumps(payload, indent=1, sort_keys=True, default=float))
-    tmp.replace(path)
+    atomic_write_text(path, json.dumps(payload, indent=1, sort_keys=True, default=float))
 
 
 def _resolve(fn: str):

@@ -11,6 +11,7 @@ model has the lowest error of the four paper models (ties split the credit).
 from __future__ import annotations
 
 import csv
+import io
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,6 +20,7 @@ import numpy as np
 
 from vcskill.controllers import PurePushController, RecoveryHeuristic
 from vcskill.env import PegInHoleEnv
+from vcskill.files import atomic_write_text, atomic_write_with
 from vcskill.models import KalmanLocalModel, LinearGaussianFit, NIWLocalModel, SpringPrior, WeightedAverageModel
 from vcskill.task import TaskConfig
 
@@ -194,18 +196,12 @@ def markdown_table(rows: list[dict], title: str) -> str:
 
 
 def write_csv(path: Path, rows: list[dict]) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with tmp.open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-    tmp.replace(path)
-
-
-def write_text(path: Path, text: str) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+    """Rows of dicts as a CSV file, written atomically."""
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=list(rows[0]))
+    writer.writeheader()
+    writer.writerows(rows)
+    atomic_write_text(path, buffer.getvalue())
 
 
 def plot_errors(errors: np.ndarray, names: list[str], path: Path) -> None:
@@ -227,10 +223,8 @@ def plot_errors(errors: np.ndarray, names: list[str], path: Path) -> None:
     right.set_xticks(range(1, len(names) + 1), names, rotation=20, fontsize=8)
     right.set_title("error distribution (whiskers 1.5 IQR, outliers hidden)")
     fig.tight_layout()
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
+    atomic_write_with(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
     plt.close(fig)
-    tmp.replace(path)
 
 
 def run_table1(
@@ -270,7 +264,7 @@ def run_table1(
         write_csv(out / "table1_ablation.csv", ablation_rows)
         text.append(ablation_markdown(ablation_rows, seed + tuning_seed_offset))
         result["ablation"] = ablation_rows
-    write_text(out / "table1.md", "\n".join(text))
+    atomic_write_text(out / "table1.md", "\n".join(text))
     return result
 
 
