@@ -51,7 +51,7 @@ def run_trial(env: PegInHoleEnv, act: Callable[[np.ndarray, dict], np.ndarray], 
     while True:
         obs, _, terminated, truncated, info = env.step(act(obs, info))
         steps += 1
-        peak = np.maximum(peak, np.abs(info["wrench"]))
+        peak = np.maximum(peak, info["peak_wrench"])  # during settling, as `vcskill evaluate` reports
         if terminated or truncated:
             break
     if info["success"]:
