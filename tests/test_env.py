@@ -89,19 +89,29 @@ def test_out_of_range_is_clipped_and_flagged(physical_env):
     assert not info["clipped"]
 
 
-def test_diverging_step_ends_with_sim_error(env, monkeypatch):
+def _diverged(result, physics):
+    result.diverged = True
+
+
+def _unsettled(result, physics):
+    result.settled = False
+    result.residual = 10 * physics.settle_residual_tol  # far from equilibrium at the substep cap
+
+
+@pytest.mark.parametrize("fault, message", [(_diverged, "diverged"), (_unsettled, "did not settle")])
+def test_faulty_step_ends_with_sim_error_never_nan(env, monkeypatch, fault, message):
     env.reset(seed=0)
     robot = env.unwrapped.robot
     original = robot.step
 
-    def exploding(reference, stiffness):
+    def faulty(reference, stiffness):
         result = original(reference, stiffness)
-        result.diverged = True
+        fault(result, robot.physics)
         return result
 
-    monkeypatch.setattr(robot, "step", exploding)
+    monkeypatch.setattr(robot, "step", faulty)
     obs, reward, terminated, truncated, info = env.step(np.zeros(6))
-    assert info["sim_error"] and truncated and not terminated
+    assert message in info["sim_error"] and truncated and not terminated
     assert np.all(np.isfinite(obs)) and np.isfinite(reward)
 
 
@@ -122,20 +132,3 @@ def test_reward_terms_sum_and_signs(physical_env):
     assert terms["displacement"] == pytest.approx(1.0, abs=1e-3)  # moved down 1 mm = Δy_lmt
     assert terms["stiffness"] == pytest.approx(-0.1)  # ‖k/k_lmt‖∞ = 1, w_stf = 0.1
     assert terms["end"] == 0.0
-
-
-def test_step_that_does_not_settle_ends_with_sim_error(env, monkeypatch):
-    env.reset(seed=0)
-    robot = env.unwrapped.robot
-    original = robot.step
-
-    def creeping(reference, stiffness):
-        result = original(reference, stiffness)
-        result.settled = False
-        result.residual = 10 * robot.physics.settle_residual_tol  # far from equilibrium at the cap
-        return result
-
-    monkeypatch.setattr(robot, "step", creeping)
-    obs, reward, terminated, truncated, info = env.step(np.zeros(6))
-    assert "did not settle" in info["sim_error"] and truncated and not terminated
-    assert np.all(np.isfinite(obs)) and np.isfinite(reward)
