@@ -96,6 +96,9 @@ class TrainConfig:
     """Share of synthetic transitions in every minibatch, in [0, 1)."""
     imr_buffer_size: int = 1000
     """Capacity of the FIFO synthetic buffer (small: keeps imagination near the current policy)."""
+    imr_model: str = "paper"
+    """KLMF the rollouts imagine with: 'paper' (η = 0.99, eq. 12 fitted to s') or 'exploration'
+    (the MGE planner's: fit on the prior's residual, η_y = 0.5; docs/planning.md)."""
     imr_start_window: int = 5
     """Rollouts start from one of the last this-many real states of the episode."""
 
@@ -153,6 +156,8 @@ class TrainConfig:
                 parse_robot_url(self.robot)
             except ValueError as exc:
                 raise ConfigError("robot", str(exc)) from None
+        if self.imr_model not in MPC_SETTINGS:
+            raise ConfigError("imr_model", f"must be one of {MPC_SETTINGS}, got {self.imr_model!r}")
         if self.mpc_settings not in MPC_SETTINGS:
             raise ConfigError("mpc_settings", f"must be one of {MPC_SETTINGS}, got {self.mpc_settings!r}")
         if self.on_overload not in ON_OVERLOAD:

@@ -50,6 +50,7 @@ from vcskill.bridge.client import RemotePegInHoleEnv
 from vcskill.env import PegInHoleEnv
 from vcskill.errors import UsageError
 from vcskill.files import atomic_write_text, atomic_write_with
+from vcskill.planning.mpc import exploration_model
 
 LOG_FILE = "episodes.csv"
 CURVE_FILE = "learning_curve.png"
@@ -139,6 +140,7 @@ class Trainer:
             imagination = ImaginationRollouts(
                 config.task, length=config.imr_rollout_length, rollouts_per_step=config.imr_rollouts_per_step,
                 start_window=config.imr_start_window, model_n=config.model_n, rng=np.random.default_rng(seeds[1]),
+                model=exploration_model(config.task, config.model_n) if config.imr_model == "exploration" else None,
             )
         state = dict(env=env, explorer=explorer, imagination=imagination, noise_rng=np.random.default_rng(seeds[0]),
                      records=[], next_episode=0, total_steps=0)

@@ -25,7 +25,7 @@ TARGETS = ("table1", "fig4", "table2", "fig5", "all")
 DEFAULT_METHODS = ("ddpg", "imr", "mge", "td3", "sac")
 #: Seconds per 110-episode run measured in the full sweep (docs/results.md): the sweep starts the longest first.
 RUN_COST_S = {"sac": 78.0, "mge-sac": 78.0, "imr-sac": 80.0, "imr": 39.0, "mge": 38.0, "td3": 36.0, "mge-td3": 38.0,
-              "imr-td3": 40.0, "ddpg": 24.0, "mge-warm": 45.0}
+              "imr-td3": 40.0, "ddpg": 24.0, "mge-warm": 45.0, "imr-x": 40.0}
 QUICK = {"runs": 2, "episodes": 6, "methods": ("ddpg", "mge"), "tuples": 200, "eval_every": 3}
 
 

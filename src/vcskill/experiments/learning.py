@@ -26,9 +26,10 @@ METHOD_LABELS = {
     "imr-td3": "TD3-ImR",
     "imr-sac": "SAC-ImR",
     "mge-warm": "DDPG-MGE + warm start",
+    "imr-x": "DDPG-ImR, MGE's KLMF",
 }
 #: Sweep names that are a method plus TrainConfig overrides (not in the paper: our variants).
-VARIANTS = {"mge-warm": ("mge", {"mge_warmup_steps": 3000})}
+VARIANTS = {"mge-warm": ("mge", {"mge_warmup_steps": 3000}), "imr-x": ("imr", {"imr_model": "exploration"})}
 TABLE2_SEED_OFFSET = 10_000
 """Run r meets the Table II starts of seed TABLE2_SEED_OFFSET + r, whatever its method."""
 
