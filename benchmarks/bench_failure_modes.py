@@ -28,10 +28,12 @@ def main(episodes: int = 6) -> None:
         outcomes = []
         for episode in range(episodes):
             env.reset(seed=episode)
-            for t in range(env.task.max_steps):
+            steps = 0
+            while True:
                 noisy = np.clip(np.array(action, float) + rng.normal(0, 0.2, 6), -1, 1)
                 _, _, terminated, truncated, info = env.step(noisy)
-                if terminated or truncated:
+                steps += 1
+                if terminated or truncated:  # the env truncates at T = 100
                     break
             if info["success"]:
                 tag = "inserted"
@@ -39,7 +41,7 @@ def main(episodes: int = 6) -> None:
                 tag = f"out (w {math.degrees(info['pose'][2]):+.0f}°)"
             else:
                 tag = "overload" if info["overload"] else "time out"
-            outcomes.append(f"{tag} @{t + 1}")
+            outcomes.append(f"{tag} @{steps}")
         print(f"{name:<30} " + ", ".join(outcomes))
 
 
