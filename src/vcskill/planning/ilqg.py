@@ -154,6 +154,10 @@ def linear_dynamics(A: np.ndarray, B: np.ndarray, c: np.ndarray | None = None) -
 
 
 def _as_bounds(value, name: str, H: int, m: int) -> np.ndarray:
+    if isinstance(value, np.ndarray) and value.shape == (H, m) and value.dtype == float and value.flags.c_contiguous:
+        if np.isnan(value).any():
+            raise ValueError(f"{name}: contains NaN")
+        return value  # already in shape: the MPC passes the same arrays every step
     arr = np.asarray(value, dtype=float)
     if arr.shape in ((), (m,)):
         arr = np.broadcast_to(arr, (H, m))

@@ -105,6 +105,7 @@ class MPCPolicy:
         # Normalized action box of eq. (3), optionally tightened.
         self.lower = self._box(action_low, -1.0, "action_low")
         self.upper = self._box(action_high, 1.0, "action_high")
+        self._bounds = None
         if (self.lower > self.upper).any():
             raise ValueError("action_low: exceeds action_high in some dimension")
         self._model_dynamics = model_dynamics(model, use_predict=use_predict)
@@ -144,7 +145,10 @@ class MPCPolicy:
         else:
             planning_model = self.prior if self.planned_on_prior else self.model
             dynamics = linear_dynamics(*planning_model.linearize(obs, np.clip(u_init[0], self.lower, self.upper)))
-        result = ilqg(obs, u_init, dynamics, self.cost, self.lower, self.upper, **self.ilqg_options)
+        if self._bounds is None:  # (H, m) once: ilqg then skips broadcasting on every call
+            self._bounds = tuple(np.ascontiguousarray(np.broadcast_to(b, (self.horizon, ACT_DIM)))
+                                 for b in (self.lower, self.upper))
+        result = ilqg(obs, u_init, dynamics, self.cost, *self._bounds, **self.ilqg_options)
         self.last_result = result
         self._plan = result.actions
         return np.clip(result.actions[0], self.lower, self.upper)
