@@ -104,7 +104,11 @@ def _report(result) -> None:
           f"{result.wall_time_s:.0f} s")
     if result.episodes_to_90_eval is not None or config.eval_every:
         ev = result.episodes_to_90_eval
-        print(f"  deterministic evaluation: 90 % {'at episode ' + str(ev) if ev else 'not reached'}")
+        evaluated = [r for r in records if r.eval_success is not None]
+        last = (f"; last: {evaluated[-1].eval_success:.0%} after episode {evaluated[-1].episode}, "
+                f"best: {max(r.eval_success for r in evaluated):.0%}") if evaluated else ""
+        print(f"  deterministic evaluation ({config.eval_starts} fixed starts): 90 % "
+              f"{'at episode ' + str(ev) if ev else 'not reached'}{last}")
     if result.policy_path:
         print(f"  policy:          {result.policy_path}")
     print(f"  log:             {result.log_path}")
