@@ -10,6 +10,8 @@ import argparse
 import importlib
 import sys
 
+from vcskill.errors import UsageError  # re-exported: subcommands raise it for bad input
+
 # subcommand -> (module, help line)
 COMMANDS = {
     "train": ("vcskill.agents.commands", "learn an insertion policy (DDPG, DDPG-MGE, DDPG-ImR, TD3, SAC ...)"),
@@ -18,9 +20,6 @@ COMMANDS = {
     "render": ("vcskill.render_command", "draw the env (a PNG per step) under a scripted controller"),
     "serve-sim": ("vcskill.bridge.commands", "serve the simulator over the robot socket protocol"),
 }
-
-
-from vcskill.errors import UsageError  # noqa: E402  (re-exported: commands raise it)
 
 
 def build_parser() -> tuple[argparse.ArgumentParser, dict]:

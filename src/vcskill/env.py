@@ -78,14 +78,7 @@ class PegInHoleEnv(gym.Env):
         self.render_mode = render_mode
         self.robot = StiffnessRobot(self.task, physics)
         self.dtype = np.dtype(dtype)
-
-        if normalized:
-            self.action_space = spaces.Box(-1.0, 1.0, shape=(ACT_DIM,), dtype=self.dtype)
-        else:
-            self.action_space = spaces.Box(
-                self.task.action_low.astype(self.dtype), self.task.action_high.astype(self.dtype), dtype=self.dtype
-            )
-        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(OBS_DIM,), dtype=self.dtype)
+        self._make_spaces()
 
         self.lppr_events: deque[dict] = deque(maxlen=100_000)
         """Every LPPR event: wrench before, after recovery, and after the next step (Fig. 5)."""
@@ -97,6 +90,16 @@ class PegInHoleEnv(gym.Env):
         self._recoveries_in_a_row = 0
         self._open_event: dict | None = None
         self._last_info: dict = {}
+
+    def _make_spaces(self) -> None:
+        """Action box of eq. (3) (normalized: [-1, 1]^6) and the unbounded 13-vector of eq. (8)."""
+        if self.normalized:
+            self.action_space = spaces.Box(-1.0, 1.0, shape=(ACT_DIM,), dtype=self.dtype)
+        else:
+            self.action_space = spaces.Box(
+                self.task.action_low.astype(self.dtype), self.task.action_high.astype(self.dtype), dtype=self.dtype
+            )
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(OBS_DIM,), dtype=self.dtype)
 
     # --- action conversion ------------------------------------------------------
     def encode_action(self, physical_action: np.ndarray) -> np.ndarray:

@@ -18,6 +18,7 @@ import argparse
 import sys
 
 from vcskill.agents.config import METHODS
+from vcskill.errors import UsageError
 
 #: TrainConfig fields settable from the command line: flag dest -> field
 _OVERRIDES = {"method": "method", "episodes": "episodes", "seed": "seed", "eval_every": "eval_every",
@@ -42,8 +43,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from vcskill.cli import UsageError
-
     if args.token:
         import os
 
@@ -63,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         if not args.out:
             raise UsageError("--out DIR is required (or --resume DIR)")
-        config = _config_from(args, UsageError)
+        config = _config_from(args)
         from vcskill.agents.training import train
 
         result = _guard(lambda: train(config, args.out, progress=not args.quiet), args.out)
@@ -71,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _config_from(args, usage_error):
+def _config_from(args):
     from vcskill.agents.config import TrainConfig, load_config
 
     overrides = {field: getattr(args, dest) for dest, field in _OVERRIDES.items() if getattr(args, dest) is not None}
@@ -80,7 +79,7 @@ def _config_from(args, usage_error):
     if args.config:
         return load_config(args.config, **overrides)
     if "method" not in overrides:
-        raise usage_error("--method is required (or a --config file that sets method)")
+        raise UsageError("--method is required (or a --config file that sets method)")
     return TrainConfig(**overrides)
 
 

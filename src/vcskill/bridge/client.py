@@ -26,7 +26,6 @@ import time
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 
 from vcskill import __version__
 from vcskill.bridge.protocol import (
@@ -47,7 +46,7 @@ from vcskill.bridge.protocol import (
     remote_error,
 )
 from vcskill.env import ON_OVERLOAD_MODES, PegInHoleEnv
-from vcskill.task import ACT_DIM, OBS_DIM, TaskConfig, normalize_obs
+from vcskill.task import OBS_DIM, TaskConfig
 
 _NOT_RETRIED = ("busy", "unauthorized", "version_mismatch")
 
@@ -122,13 +121,7 @@ class RemotePegInHoleEnv(gym.Env):
 
         # the same spaces as the local PegInHoleEnv (float32, as SB3 expects)
         self.dtype = np.dtype(np.float32)
-        if self.normalized:
-            self.action_space = spaces.Box(-1.0, 1.0, shape=(ACT_DIM,), dtype=self.dtype)
-        else:
-            self.action_space = spaces.Box(
-                self.task.action_low.astype(self.dtype), self.task.action_high.astype(self.dtype), dtype=self.dtype
-            )
-        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(OBS_DIM,), dtype=self.dtype)
+        self._make_spaces()
 
     # --- pickling (training checkpoints): a real robot's state cannot be saved, only how to reach it.
     # The token is not written to disk; an unpickled env reads it from $VCSKILL_ROBOT_TOKEN again.
@@ -194,10 +187,9 @@ class RemotePegInHoleEnv(gym.Env):
         self._request({"type": "ping"}, retry=True)
         return self.last_round_trip_s
 
-    # --- conversion ----------------------------------------------------------------------------
-    def _emit(self, obs_physical: np.ndarray) -> np.ndarray:
-        obs = normalize_obs(obs_physical, self.task) if self.normalized else obs_physical
-        return obs.astype(self.dtype)
+    # --- conversion: the local env's, so both sides build spaces and observations identically ---
+    _make_spaces = PegInHoleEnv._make_spaces
+    _emit = PegInHoleEnv._emit
 
     @staticmethod
     def _task_from_hello(hello: dict) -> TaskConfig:

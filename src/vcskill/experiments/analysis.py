@@ -12,6 +12,7 @@ import numpy as np
 
 from vcskill.experiments.learning import METHOD_LABELS
 from vcskill.experiments.robustness import ANGLES_DEG, PAPER_TABLE2
+from vcskill.experiments.table1 import format_cell as fmt
 from vcskill.experiments.table1 import write_csv
 from vcskill.files import atomic_write_text, atomic_write_with
 from vcskill.task import TaskConfig
@@ -43,10 +44,6 @@ def _pyplot():
     import matplotlib.pyplot as plt
 
     return plt
-
-
-def _fmt(value, digits=2) -> str:
-    return "–" if value is None or (isinstance(value, float) and np.isnan(value)) else f"{value:.{digits}f}"
 
 
 # --- Fig. 4 -----------------------------------------------------------------------------------
@@ -146,8 +143,8 @@ def fig4(runs: dict[str, list[dict]], out: Path, eval_every: int = 5) -> dict:
         lines.append(
             f"| {r['method']} | {r['runs']} | {r['reached_90_eval']} | {r['episodes_to_90_eval_median']:.0f} "
             f"[{r['episodes_to_90_eval_q25']:.0f}, {r['episodes_to_90_eval_q75']:.0f}] | {r['reached_90_rolling']} "
-            f"| {r['auc_mean_return']:.2f} | {_fmt(r['eval_success_auc'])} | {_fmt(r['final_eval_success_mean'])} "
-            f"| {_fmt(r['mann_whitney_p_vs_mge'], 3)} | {_fmt(r['mann_whitney_p_eval_auc'], 4)} |"
+            f"| {r['auc_mean_return']:.2f} | {fmt(r['eval_success_auc'], 2)} | {fmt(r['final_eval_success_mean'], 2)} "
+            f"| {fmt(r['mann_whitney_p_vs_mge'], 3)} | {fmt(r['mann_whitney_p_eval_auc'], 4)} |"
         )
     text = "\n".join(lines) + "\n"
     atomic_write_text(out / "fig4.md",
@@ -177,7 +174,7 @@ def table2(runs: dict[str, list[dict]], out: Path, baselines: dict[str, list[dic
     header = "| method | " + " | ".join(f"{a}°" for a in ANGLES_DEG) + " |"
     lines = [header, "|---|" + "---|" * len(ANGLES_DEG)]
     for r in rows:
-        cells = " | ".join(_fmt(r.get(f"{a}°"), 1) for a in ANGLES_DEG)
+        cells = " | ".join(fmt(r.get(f"{a}°"), 1) for a in ANGLES_DEG)
         lines.append(f"| {r['method']} | {cells} |")
     text = "\n".join(lines) + "\n"
     matrix = np.array([[np.nan if r.get(f"{a}°") is None else r[f"{a}°"] for a in ANGLES_DEG] for r in rows])
@@ -273,8 +270,8 @@ def fig5(runs: dict[str, list[dict]], out: Path, force_limit: np.ndarray, method
         f"1000 steps) | {paper['overloads']} in {paper['episodes']} episodes |\n"
         f"| of them recovered by LPPR (the rest: a fresh start — the run's end, or "
         f"{MAX_RECOVERIES} recoveries in a row) | {len(events)} | all |\n"
-        f"| brought inside the limits in one step | {_fmt(summary['recovered_in_one_step'], 3)} | all |\n"
-        f"| stayed inside at the next step | {_fmt(summary['inside_at_next_step'], 3)} "
+        f"| brought inside the limits in one step | {fmt(summary['recovered_in_one_step'], 3)} | all |\n"
+        f"| stayed inside at the next step | {fmt(summary['inside_at_next_step'], 3)} "
         f"(of {len(with_next)} with a next step) | all |\n"
         f"| overloads per DOF and direction | {', '.join(f'{k}: {v}' for k, v in sorted(counts.items())) or '–'} "
         "| all but +y |\n"

@@ -176,8 +176,10 @@ def summarize(errors: np.ndarray, names: list[str]) -> list[dict]:
     return rows
 
 
-def _fmt(value, digits=4) -> str:
-    return "–" if value is None else f"{value:.{digits}f}"
+def format_cell(value, digits: int = 4) -> str:
+    """A table cell: the number with ``digits`` decimals, or "–" where there is none (None, NaN)."""
+    missing = value is None or (isinstance(value, float) and np.isnan(value))
+    return "–" if missing else f"{value:.{digits}f}"
 
 
 def markdown_table(rows: list[dict], title: str) -> str:
@@ -188,10 +190,10 @@ def markdown_table(rows: list[dict], title: str) -> str:
         "|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        lines.append(
-            f"| {r['model']} | {_fmt(r['winning_rate'], 3)} | {_fmt(r['mean_error'])} | {_fmt(r['error_std'])} "
-            f"| {_fmt(r['paper_winning_rate'], 3)} | {_fmt(r['paper_mean_error'])} | {_fmt(r['paper_error_std'])} |"
-        )
+        cells = [format_cell(r["winning_rate"], 3), format_cell(r["mean_error"]), format_cell(r["error_std"]),
+                 format_cell(r["paper_winning_rate"], 3), format_cell(r["paper_mean_error"]),
+                 format_cell(r["paper_error_std"])]
+        lines.append(f"| {r['model']} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -296,7 +298,6 @@ def ablation_markdown(rows: list[dict], seed: int) -> str:
     keys = sorted({(r["n"], r["eta"]) for r in rows})
     for n, eta in keys:
         cell = {r["model"]: r for r in rows if r["n"] == n and r["eta"] == eta}
-        errs = " | ".join(_fmt(cell[m]["mean_error"]) for m in (*PAPER_MODELS, "50/50 average"))
-
-        lines.append(f"| {n} | {eta} | {errs} | {_fmt(cell['Kalman filter']['winning_rate'], 3)} |")
+        errs = " | ".join(format_cell(cell[m]["mean_error"]) for m in (*PAPER_MODELS, "50/50 average"))
+        lines.append(f"| {n} | {eta} | {errs} | {format_cell(cell['Kalman filter']['winning_rate'], 3)} |")
     return "\n".join(lines) + "\n\nCells: mean error (normalized units).\n"
