@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 
-from vcskill.controllers import RecoveryHeuristic
+from vcskill.experiments.baselines import RecoveryHeuristic
 from vcskill.env import PegInHoleEnv
 
 
@@ -36,7 +36,7 @@ def main(steps: int = 2000) -> None:
 
     class Heuristic:
         def __call__(self, obs, info):
-            return env.encode_action(heuristic.act(obs, info))
+            return heuristic.act(obs, info)
 
         def reset(self):
             heuristic.reset()

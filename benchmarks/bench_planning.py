@@ -10,7 +10,7 @@ import time
 import numpy as np
 
 from vcskill.env import PegInHoleEnv
-from vcskill.planning import exploration_mpc
+from vcskill.agents.mge import exploration_mpc
 
 
 def main(steps: int = 600) -> None:

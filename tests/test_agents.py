@@ -25,7 +25,7 @@ from vcskill.agents import (
 )
 from vcskill.agents.algorithms import load_algorithm, make_algorithm
 from vcskill.agents.checkpoint import latest_checkpoint
-from vcskill.agents.evaluate import parse_angles
+from vcskill.cli.evaluate import parse_angles
 from vcskill.agents.mge import ModelGuidedExploration
 from vcskill.cli import main
 from vcskill.env import PegInHoleEnv
@@ -169,8 +169,8 @@ def test_mge_acts_with_the_mpc_for_the_first_i_episodes_then_with_the_actor(tmp_
     trainer = without_checkpoints(Trainer.fresh(config, tmp_path))
     log = record_steps(trainer.env)
     planned = []
-    act = trainer.explorer.act
-    trainer.explorer.act = lambda obs: planned.append(act(obs)) or planned[-1]
+    plan = trainer.exploration.plan
+    trainer.exploration.plan = lambda obs: planned.append(plan(obs)) or planned[-1]
     actor_matches = []
     step = trainer.env.step
 
@@ -186,7 +186,7 @@ def test_mge_acts_with_the_mpc_for_the_first_i_episodes_then_with_the_actor(tmp_
     rows = read_csv(tmp_path / "episodes.csv")
     first = sum(r.length for r in result.records[: config.mge_episodes])
     executed = [e["action"] for e in steps_of(log)]
-    assert len(planned) == first == trainer.explorer.calls
+    assert len(planned) == first == trainer.exploration.calls
     assert np.array_equal(np.array(executed[:first]), np.array(planned, dtype=np.float32))
     assert actor_matches and all(actor_matches) and len(actor_matches) == len(executed) - first
     for row in rows:
@@ -200,8 +200,8 @@ def test_mge_acts_with_the_mpc_for_the_first_i_episodes_then_with_the_actor(tmp_
 def test_mpc_stiffness_floor_bounds_the_planned_stiffness():
     task = TaskConfig()
     obs, _ = PegInHoleEnv(task).reset(seed=0)
-    free = ModelGuidedExploration(task, settings="paper").act(obs)
-    floored = ModelGuidedExploration(task, min_stiffness=(1000.0, 1500.0, 2.0), settings="paper").act(obs)
+    free = ModelGuidedExploration(task, settings="paper").plan(obs)
+    floored = ModelGuidedExploration(task, min_stiffness=(1000.0, 1500.0, 2.0), settings="paper").plan(obs)
     k_free = denormalize_action(free, task)[3:]
     k_floor = denormalize_action(floored, task)[3:]
     assert np.all(k_free < 1.0)  # the prior (13) does not tie motion to k: the plain planner picks k = 0
@@ -209,9 +209,9 @@ def test_mpc_stiffness_floor_bounds_the_planned_stiffness():
     with pytest.raises(ConfigError, match="mpc_min_stiffness"):
         TrainConfig(mpc_min_stiffness=(5000.0, 0.0, 0.0))
     # the default exploration planner keeps its own floor (docs/planning.md)
-    from vcskill.planning.mpc import EXPLORATION_STIFFNESS_FLOOR
+    from vcskill.agents.mge import EXPLORATION_STIFFNESS_FLOOR
 
-    explored = denormalize_action(ModelGuidedExploration(task).act(obs), task)[3:]
+    explored = denormalize_action(ModelGuidedExploration(task).plan(obs), task)[3:]
     assert np.all(explored >= np.array(EXPLORATION_STIFFNESS_FLOOR) * task.stiffness_limit - 1e-6)
     with pytest.raises(ConfigError, match="mpc_settings"):
         TrainConfig(mpc_settings="bogus")
@@ -228,8 +228,8 @@ def test_no_lppr_transition_reaches_the_replay_buffer_or_r_fitting(tmp_path, on_
     trainer = without_checkpoints(Trainer.fresh(config, tmp_path))
     log = record_steps(trainer.env)
     fitted = []
-    observe = trainer.explorer.observe
-    trainer.explorer.observe = lambda s, a, s2: (fitted.append((s.copy(), a.copy(), s2.copy())), observe(s, a, s2))
+    observe = trainer.exploration.mpc.observe
+    trainer.exploration.mpc.observe = lambda s, a, s2: (fitted.append((s.copy(), a.copy(), s2.copy())), observe(s, a, s2))
     result = trainer.run(plot=False)
     steps = steps_of(log)
     learner_steps = [e for e in steps if not e["lppr"] and not e["sim_error"]]
@@ -240,7 +240,8 @@ def test_no_lppr_transition_reaches_the_replay_buffer_or_r_fitting(tmp_path, on_
         assert sum(r.skipped for r in result.records) == sum(e["lppr"] or bool(e["sim_error"]) for e in steps)
     else:  # the recovery happens inside reset: never a step, so never a transition
         recovered = [e for e in log if e["reset"] and e["start"] == "recovered"]
-        assert recovered and sum(r.lppr_events for r in result.records) == len(recovered)
+        # every LPPR event is counted, a recovery that fell back to a fresh start too (here: one of 3)
+        assert recovered and sum(r.lppr_events for r in result.records) == len(trainer.env.events) > len(recovered)
         terminal = {e["next_obs"].tobytes() for e in steps if e["overload"]}
         assert not any(row.tobytes() in terminal for row in stored["obs"])
     # exactly the learner's own transitions, in order, in R_DDPG and in R_fitting
@@ -389,7 +390,10 @@ def test_train_and_evaluate_commands(tmp_path, capsys):
     table = tmp_path / "t.csv"
     assert main(["evaluate", str(out), "--angles", "0:2", "--trials", "2", "--csv", str(table)]) == 0
     lines = table.read_text().splitlines()
-    assert lines[0].startswith("angle_deg,trials,success_rate") and len(lines) == 4
+    # one row per signed angle: 0, +1, −1, +2, −2
+    assert lines[0].startswith("angle_deg,trials,success_rate") and len(lines) == 6
+    assert [line.split(",")[0] for line in lines[1:]] == ["0", "1", "-1", "2", "-2"]
+    assert main(["evaluate", str(out), "--angles=-2:2"]) == 2  # magnitudes: both signs are always tested
     assert main(["evaluate", str(out), "--angles", "0:x"]) == 2
     assert main(["evaluate", str(out), "--angles", "20"]) == 2
     assert main(["evaluate", str(tmp_path), "--angles", "0"]) == 2

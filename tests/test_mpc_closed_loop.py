@@ -4,25 +4,21 @@ import numpy as np
 import pytest
 
 from vcskill.env import PegInHoleEnv
-from vcskill.experiments.baselines import baseline_controller
-from vcskill.experiments.robustness import Start, run_trial
+from vcskill.agents.mge import EXPLORATION_STIFFNESS_FLOOR, exploration_mpc
+from vcskill.experiments.baselines import MPCController
+from vcskill.rollout import Start, rollout
 
 
 @pytest.mark.parametrize("angle_deg, offset_mm", [(0.0, -0.3), (0.0, 0.2), (1.0, 0.4), (-1.0, -0.1)])
 def test_mpc_inserts_from_0_and_1_degree(angle_deg, offset_mm):
     env = PegInHoleEnv()
-    act, reset = baseline_controller("pure MPC (KLMF)", env)
-    result = run_trial(env, act, Start(angle_deg, offset_mm), reset)
-    assert result["success"], (
-        f"{angle_deg}°, offset {offset_mm} mm: {result['outcome']} at {result['depth_mm']:.1f} mm")
+    result = rollout(env, MPCController(env.task), Start(angle_deg, offset_mm))
+    assert result.success, f"{angle_deg}°, offset {offset_mm} mm: {result.ending.value} at {result.depth_mm:.1f} mm"
     # the planner stays inside its own box: the stiffness floor keeps the robot able to move
-    assert max(result["peak_wrench"][:2]) < env.task.force_limit_xy_N
+    assert max(result.peak_wrench[:2]) < env.task.force_limit_xy_N
 
 
 def test_mpc_actions_inside_bounds_and_stiffness_floor():
-    from vcskill.planning import exploration_mpc
-    from vcskill.planning.mpc import EXPLORATION_STIFFNESS_FLOOR
-
     env = PegInHoleEnv()
     mpc = exploration_mpc(env.task)
     obs, _ = env.reset(seed=3)

@@ -7,24 +7,25 @@ import numpy as np
 import pytest
 from tests.conftest import physical_step
 
-from vcskill.controllers import PurePushController, RecoveryHeuristic, run_episode
+from vcskill.experiments.baselines import PurePushController, RecoveryHeuristic
 from vcskill.env import PegInHoleEnv
+from vcskill.rollout import Start, rollout
 from vcskill.task import TaskConfig
 
 
 def test_aligned_peg_with_offset_inside_fillet_inserts():
     env = PegInHoleEnv()
     for offset in (-0.4, 0.25, 0.4):  # fillet is 0.5 mm
-        r = run_episode(env, PurePushController(env.task, step_mm=1.0), {"angle_deg": 0.0, "offset_mm": offset}, seed=0)
-        assert r["success"] and r["steps"] <= 40, f"offset {offset} mm: success {r['success']} in {r['steps']} steps"
+        r = rollout(env, PurePushController(env.task, step_mm=1.0), Start(0.0, offset), seed=0)
+        assert r.success and r.steps <= 40, f"offset {offset} mm: {r.ending.value} in {r.steps} steps"
 
 
 def test_tilted_stiff_push_wedges():
     env = PegInHoleEnv()
     push = PurePushController(env.task, stiffness=(1000.0, 2000.0, 200.0))
-    r = run_episode(env, push, {"angle_deg": 3.0, "offset_mm": 0.0}, seed=0)
-    assert r["overload"] and not r["success"]
-    depth = r["first_overload_depth_mm"]
+    r = rollout(env, push, Start(3.0, 0.0), seed=0)
+    assert r.overload and not r.success
+    depth = r.first_overload_depth_mm
     assert depth < 5.0, f"wedged at {depth:.2f} mm, expected < 5"
 
 
@@ -32,24 +33,23 @@ def test_soft_rotation_self_aligns_at_3_degrees():
     env = PegInHoleEnv()
     push = PurePushController(env.task, stiffness=(1000.0, 2000.0, 5.0))
     for angle in (-3.0, 3.0):
-        r = run_episode(env, push, {"angle_deg": angle, "offset_mm": 0.2}, seed=0)
-        assert r["success"], f"k_w = 5 at {angle}° should self-align and insert"
+        r = rollout(env, push, Start(angle, 0.2), seed=0)
+        assert r.success, f"k_w = 5 at {angle}° should self-align and insert"
 
 
 def test_pure_push_cannot_enter_at_6_degrees():
     # above acos(d/D) ≈ 3.4° the tilted peg bridges the mouth
     env = PegInHoleEnv()
     for kw in (5.0, 200.0):
-        r = run_episode(env, PurePushController(env.task, stiffness=(1000.0, 2000.0, kw)),
-                        {"angle_deg": 6.0, "offset_mm": 0.0}, seed=0)
-        assert not r["success"] and r["depth_mm"] < 3.0, f"k_w {kw}: depth {r['depth_mm']:.2f} mm, expected < 3"
+        r = rollout(env, PurePushController(env.task, stiffness=(1000.0, 2000.0, kw)), Start(6.0, 0.0), seed=0)
+        assert not r.success and r.depth_mm < 3.0, f"k_w {kw}: depth {r.depth_mm:.2f} mm, expected < 3"
 
 
 @pytest.mark.parametrize("angle", [3.0, 6.0, -9.0, 9.0])
 def test_recovery_heuristic_inserts(angle):
     env = PegInHoleEnv()
-    r = run_episode(env, RecoveryHeuristic(env.task), {"angle_deg": angle, "offset_mm": 0.3}, seed=0)
-    assert r["success"] and not r["overload"], f"{angle}°: success {r['success']}, steps {r['steps']}"
+    r = rollout(env, RecoveryHeuristic(env.task), Start(angle, 0.3), seed=0)
+    assert r.success, f"{angle}°: {r.ending.value} after {r.steps} steps"
 
 
 def test_free_space_follows_reference(physical_env):

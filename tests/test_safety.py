@@ -53,9 +53,9 @@ def test_potential_energy_bound(x, e, k):
 @given(st.floats(1.5, 3.0), st.integers(0, 1000))
 def test_env_recovered_start_inside_limits(angle, seed):
     """Wedge a stiff peg until it overloads; the next reset must start inside the limits."""
-    from vcskill.env import PegInHoleEnv
+    from vcskill.env import LPPREventLog, PegInHoleEnv
 
-    env = PegInHoleEnv(normalized=False)
+    env = LPPREventLog(PegInHoleEnv(normalized=False))
     env.reset(seed=seed, options={"angle_deg": angle})
     for _ in range(100):
         _, _, terminated, truncated, info = physical_step(env, dy=-1e-3, k=(4000.0, 4000.0, 200.0))
@@ -66,5 +66,5 @@ def test_env_recovered_start_inside_limits(angle, seed):
     assert info["start"] == "recovered"
     assert np.all(np.abs(info["wrench"]) <= TASK.force_limit)
     assert np.all(np.abs(obs[3:6]) <= TASK.force_limit)
-    event = env.lppr_events[-1]
+    event = env.events[-1]
     assert np.all(np.abs(event["after"]) <= TASK.force_limit)

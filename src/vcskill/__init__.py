@@ -13,11 +13,9 @@ def _register() -> None:
     import gymnasium
 
     if "vcskill/PegInHole2D-v0" not in gymnasium.registry:
-        gymnasium.register(
-            id="vcskill/PegInHole2D-v0",
-            entry_point="vcskill.env:make_env",
-            max_episode_steps=None,  # the env truncates at TaskConfig.max_steps itself
-        )
+        # vcskill.registration:make_env builds the simulator or, with robot=URL, the remote env
+        gymnasium.register(id="vcskill/PegInHole2D-v0", entry_point="vcskill.registration:make_env",
+                           max_episode_steps=None)  # the env truncates at TaskConfig.max_steps itself
 
 
 _register()

@@ -27,9 +27,15 @@ the reference on the pose (zero force). After an overload in ``on_overload="reco
 next reset starts from the LPPR-recovered state instead (§II.C).
 
 ## Episode End
-Terminated: ξ > 0.98 (success, +1); any |f_i| > f^Lmt_i (overload, −1; not in "continue" mode);
-the tip leaves the allowable workspace (−1, ``info["out_of_workspace"]``). Truncated: T = 100
-steps, or a simulation error (``info["sim_error"]``).
+Terminated: ξ > 0.98 (success, +1); any |f_i| > f^Lmt_i (overload, −1; in "continue" mode an
+overload is not terminal and gets no r_end, as eq. (11) adds r_end in terminal states only); the
+tip leaves the allowable workspace (−1, ``info["out_of_workspace"]``). Truncated: T = 100 steps,
+or a simulation error (``info["sim_error"]``).
+
+## LPPR events
+Every LPPR event (wrench before, ε, wrench after) is reported in ``info["lppr_event"]`` of the
+reset (recovering start) or step ("continue" mode) where LPPR acted; :class:`LPPREventLog`
+collects them with the wrench of the step after (Fig. 5).
 """
 
 from __future__ import annotations
@@ -79,16 +85,12 @@ class PegInHoleEnv(gym.Env):
         self.robot = StiffnessRobot(self.task, physics)
         self.dtype = np.dtype(dtype)
         self._make_spaces()
-
-        self.lppr_events: deque[dict] = deque(maxlen=100_000)
-        """Every LPPR event: wrench before, after recovery, and after the next step (Fig. 5)."""
         self._steps = 0
         self._prev_pose = np.zeros(3)
         self._prev_wrench = np.zeros(3)
         self._last_wrench = np.zeros(3)
         self._pending_overload = False  # the last step overloaded: LPPR acts next
         self._recoveries_in_a_row = 0
-        self._open_event: dict | None = None
         self._last_info: dict = {}
 
     def _make_spaces(self) -> None:
@@ -190,7 +192,6 @@ class PegInHoleEnv(gym.Env):
         c = t.compliance_center_mm * 1e-3
         self.robot.place(np.array([-c * math.sin(w), tip_y - c * (1 - math.cos(w)), w]), 0.5 * t.stiffness_limit)
         self._recoveries_in_a_row = 0
-        self._open_event = None  # a failed recovery's event gets no "next" from an unrelated start
         return {"start": "fresh", "angle_deg": angle_deg, "offset_mm": offset_mm}
 
     def _recover(self) -> dict:
@@ -216,8 +217,6 @@ class PegInHoleEnv(gym.Env):
             "inside_after_one": rounds == 1 and not bool(is_overload(wrench, self.task).any()),
             "next": None,
         }
-        self.lppr_events.append(event)
-        self._open_event = event
         self._recoveries_in_a_row += 1
         self._last_wrench = wrench
         return {"start": "recovered", "lppr_event": event,
@@ -237,7 +236,9 @@ class PegInHoleEnv(gym.Env):
         ):
             start_info = self._recover()
             if start_info.get("sim_error") or is_overload(self._last_wrench, self.task).any():
-                start_info = self._fresh_start(options)
+                # the recovery failed: a fresh start, which still reports the LPPR event
+                start_info = self._fresh_start(options) | {"lppr_event": start_info["lppr_event"],
+                                                           "recovery_failed": True}
         else:
             start_info = self._fresh_start(options)
         self._pending_overload = False
@@ -256,13 +257,13 @@ class PegInHoleEnv(gym.Env):
         physical, clipped = self.decode_action(action)
         t = self.task
         lppr_active = False
+        event = None
         reference = self.robot.reference
         if self._pending_overload:
             # "continue" mode: LPPR acts in this step, u = [a, ε] (eq. 19, 20)
             reference, epsilon, lppr_active = lppr(reference, self.robot.pose, self._last_wrench, t.force_limit)
             event = {"before": self._last_wrench.tolist(), "epsilon": epsilon.tolist(), "after": None,
                      "rounds": 1, "inside_after_one": None, "next": None}
-            self.lppr_events.append(event)
         self._pending_overload = False
         self._prev_pose = self.robot.pose
         self._prev_wrench = self._last_wrench
@@ -276,22 +277,20 @@ class PegInHoleEnv(gym.Env):
         self._last_wrench = wrench
         obs = self._observation(wrench)
 
-        if lppr_active:
+        if event is not None:
             event["after"] = wrench.tolist()
             event["inside_after_one"] = not bool(is_overload(wrench, t).any())
-            self._open_event = event
-        elif self._open_event is not None:
-            self._open_event["next"] = wrench.tolist()
-            self._open_event = None
 
         overload = bool(is_overload(wrench, t).any()) and sim_error is None
         success = obs[12] > t.success_depth_fraction and not overload
         out = self._out_of_workspace() and sim_error is None
         terms = reward_terms(obs[10], wrench, physical[3:], t)  # eq. (10)
-        terms["end"] = terminal_reward(success, overload, out)  # eq. (11)
+        overload_ends = overload and self.on_overload == "recover"
+        terms["end"] = terminal_reward(success, overload_ends, out)  # eq. (11): r_end in terminal states
+
         reward = float(sum(terms.values()))
 
-        terminated = bool(success or out or (overload and self.on_overload == "recover"))
+        terminated = bool(success or out or overload_ends)
         truncated = bool(not terminated and (self._steps >= t.max_steps or sim_error is not None))
         if overload:
             self._pending_overload = True
@@ -299,6 +298,8 @@ class PegInHoleEnv(gym.Env):
             self._recoveries_in_a_row = 0
             self._pending_overload = self._pending_overload and not (success or out or sim_error)
         info = self._info(obs, wrench, peak=result.peak_wrench, clipped=clipped)
+        if event is not None:
+            info["lppr_event"] = event
         info.update(
             success=bool(success), overload=overload, out_of_workspace=bool(out), lppr_active=lppr_active,
             reward_terms=terms, sim_error=sim_error, settled=result.settled, substeps=result.substeps,
@@ -351,10 +352,36 @@ def start_height(task: TaskConfig, w: float) -> float:
     return r - min(centre_heights)
 
 
-def make_env(robot: str | None = None, **kwargs) -> gym.Env:
-    """Entry point of ``vcskill/PegInHole2D-v0``; ``robot="tcp://host:port"`` drives a remote robot."""
-    if robot is not None:
-        from vcskill.bridge.client import RemotePegInHoleEnv
+class LPPREventLog(gym.Wrapper):
+    """Records every LPPR event the env reports, with the wrench after the step that follows (Fig. 5).
 
-        return RemotePegInHoleEnv(robot, **kwargs)
-    return PegInHoleEnv(**kwargs)
+    ``events``: dicts with ``before``, ``epsilon``, ``after`` (wrench lists), ``rounds``,
+    ``inside_after_one`` and ``next`` (the wrench after the next learner step; None when the
+    recovery failed and a fresh start followed, or the episode ended first).
+    """
+
+    def __init__(self, env: gym.Env, maxlen: int = 100_000):
+        super().__init__(env)
+        self.events: deque[dict] = deque(maxlen=maxlen)
+        self._waiting: dict | None = None  # the latest event, until the next step's wrench is known
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self._waiting = None
+        event = info.get("lppr_event")
+        if event is not None:
+            self.events.append(event)
+            if not info.get("recovery_failed"):
+                self._waiting = event
+        return obs, info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        event = info.get("lppr_event")
+        if event is not None:
+            self.events.append(event)
+            self._waiting = event
+        elif self._waiting is not None:
+            self._waiting["next"] = np.asarray(info["wrench"], dtype=float).tolist()
+            self._waiting = None
+        return obs, reward, terminated, truncated, info

@@ -1,6 +1,6 @@
 """Learning agents (DESIGN.md "Agents"): DDPG, TD3 and SAC on Stable-Baselines3, model-guided
-exploration (MGE, Algorithm 1), imagination rollouts (ImR), the training loop with checkpoints
-and resume, and deterministic evaluation. See docs/agents.md.
+exploration (MGE, Algorithm 1) with its planner settings, imagination rollouts (ImR), the training
+loop with checkpoints and resume, and deterministic evaluation. See docs/agents.md.
 
     from vcskill.agents import TrainConfig, train
     result = train(TrainConfig(method="mge", episodes=110, seed=0), "runs/mge-0")
@@ -30,10 +30,12 @@ _EXPORTS = {
     "TrainedPolicy": "vcskill.agents.policy",
     "evaluate_angles": "vcskill.agents.evaluation",
     "evaluate_starts": "vcskill.agents.evaluation",
-    "fixed_starts": "vcskill.agents.evaluation",
     "AngleSummary": "vcskill.agents.evaluation",
-    "EpisodeOutcome": "vcskill.agents.evaluation",
+    "ActorExploration": "vcskill.agents.exploration",
+    "ExplorationMechanism": "vcskill.agents.exploration",
     "ModelGuidedExploration": "vcskill.agents.mge",
+    "exploration_mpc": "vcskill.agents.mge",
+    "ImaginationExploration": "vcskill.agents.imr",
     "ImaginationRollouts": "vcskill.agents.imr",
     "synthetic_reward": "vcskill.agents.imr",
     "MixedReplayBuffer": "vcskill.agents.replay",

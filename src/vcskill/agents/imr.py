@@ -96,3 +96,31 @@ class ImaginationRollouts:
             start = self.recent[int(self.rng.integers(len(self.recent)))]
             made += self.rollout(start, policy, sink)
         return made
+
+
+class ImaginationExploration:
+    """ImR as the training loop's exploration mechanism: the learner's actor acts in every
+    episode; after each stored real transition the rollouts of ``imagination`` are generated
+    with the learner's noisy actor (drawing its noise from the imagination's own RNG) and stored
+    as synthetic transitions."""
+
+    name = "imr"
+
+    def __init__(self, imagination: ImaginationRollouts):
+        self.imagination = imagination
+        self._episode_begins = False
+
+    def on_episode_start(self, episode: int) -> None:
+        self._episode_begins = True
+
+    def act(self, obs: np.ndarray, learner) -> tuple[np.ndarray, str]:
+        if self._episode_begins:
+            # R_fitting ← ∅; the start-state window begins with s_1, the episode's first state
+            self.imagination.reset(obs)
+            self._episode_begins = False
+        return learner.explore(obs), "actor"
+
+    def on_stored(self, s, a, s_next, learner) -> int:
+        imagination = self.imagination
+        imagination.observe(s, a, s_next)
+        return imagination.generate(lambda state: learner.explore(state, imagination.rng), learner.store_synthetic)

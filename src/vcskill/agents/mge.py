@@ -1,23 +1,60 @@
-"""Model-guided exploration (MGE, paper §III.B and Algorithm 1).
+"""Model-guided exploration (MGE, paper §III.B and Algorithm 1), with the planner it explores with.
 
 For the first I episodes the executed action is π^MPC(s_t) — a one-step box-constrained iLQG on
 the KLMF local model — plus the learner's Gaussian noise; afterwards the learner's own policy
-acts. The KLMF fitting buffer R_fitting is fed with every transition that is stored for the
-learner (never one taken while LPPR acted) and emptied at the start of each episode.
+acts. R_fitting, KLMF's fitting buffer, is fed with every transition that is stored for the
+learner (never one taken while LPPR acted), KLMF is refitted once R_fitting is full, and
+R_fitting is emptied at the start of each episode.
+
+The exploration settings below are MGE's choices, not the paper's (docs/planning.md,
+"Exploration settings"); ``settings="paper"`` plans with the bare cost of eq. (10, 11) instead.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from vcskill.models import KalmanLocalModel
-from vcskill.planning import MPCPolicy, exploration_mpc
-from vcskill.planning.mpc import exploration_model
+from vcskill.agents.exploration import Learner
+from vcskill.models import KalmanLocalModel, SpringPrior
+from vcskill.models.base import LocalModel
+from vcskill.planning import MPCPolicy, TaskCost
 from vcskill.task import TaskConfig
+
+MPC_SETTINGS = ("exploration", "paper")
+
+#: The MPC settings MGE explores with. Tuned on closed-loop trials with seeds 100-104, not on the
+#: evaluation seeds (docs/planning.md).
+EXPLORATION_STIFFNESS_FLOOR = (0.05, 0.25, 0.025)
+"""Least k/k^Lmt per DOF the planner may choose. Under the clamped-spring prior (13) the predicted
+motion does not depend on k, so the cost alone drives k to 0, where the robot cannot move."""
+EXPLORATION_ACTION_WEIGHTS = (0.2, 0.0, 0.2, 0.5, 0.5, 0.5)
+"""Trust-region weights on (Δx_d, Δy_d, Δw_d) around 0 and on k around the last stiffness."""
+EXPLORATION_ENERGY_WEIGHT = 0.1
+"""Weight of the predicted largest possible potential energy (eq. 6) in the cost."""
+EXPLORATION_INITIAL_ACTION = (0.0, 0.0, 0.0, -0.8, -0.5, -0.95)
+"""First warm start and trust-region centre: a soft lateral and rotational, moderate vertical spring."""
+EXPLORATION_ETA = (0.99, 0.5, 0.99)
+"""Clamping probabilities η of the planning prior (13): the peg slides along y inside the hole, so η_y < 1."""
+
+
+def exploration_model(task: TaskConfig, n: int = 5) -> LocalModel:
+    """KLMF as the exploration planner uses it: η of EXPLORATION_ETA, the fit on the prior's residual."""
+    return KalmanLocalModel(task, n=n, eta=np.asarray(EXPLORATION_ETA, dtype=float), residual_fit=True)
+
+
+def exploration_mpc(task: TaskConfig, model: LocalModel | None = None, horizon: int = 1, **options) -> MPCPolicy:
+    """π^MPC as MGE uses it: one-step iLQG on KLMF (n = 5), the prior while R_fitting fills."""
+    floor = np.asarray(EXPLORATION_STIFFNESS_FLOOR, dtype=float)
+    low = np.concatenate([-np.ones(3), 2.0 * floor - 1.0])
+    cost = TaskCost(task, action_weights=EXPLORATION_ACTION_WEIGHTS, energy_weight=EXPLORATION_ENERGY_WEIGHT)
+    options = {"action_low": low, "cost": cost, "initial_action": np.array(EXPLORATION_INITIAL_ACTION)} | options
+    eta = np.asarray(EXPLORATION_ETA, dtype=float)
+    model = model if model is not None else exploration_model(task)
+    return MPCPolicy(model, task, horizon=horizon, prior=SpringPrior(task, eta=eta), **options)
 
 
 class ModelGuidedExploration:
-    """π^MPC on KLMF for the first ``episodes`` episodes (I of Algorithm 1).
+    """π^MPC on KLMF for the first ``episodes`` episodes (I of Algorithm 1), then the learner's actor.
 
     task: the TaskConfig (cost weights, limits, normalization). episodes: I. model_n: n, the
     length of R_fitting. horizon: H of the MPC (paper: 1). min_stiffness: the planner's lower
@@ -26,13 +63,12 @@ class ModelGuidedExploration:
     (the bare cost of eq. 10, 11). ``model`` is the KalmanLocalModel, ``mpc`` the MPCPolicy on it.
     """
 
-    def _planner(self) -> MPCPolicy:
-        if self.settings == "exploration":
-            return exploration_mpc(self.task, self.model, horizon=self.horizon)
-        return MPCPolicy(self.model, self.task, horizon=self.horizon, action_low=self.action_low)
+    name = "mge"
 
     def __init__(self, task: TaskConfig, episodes: int = 10, model_n: int = 5, horizon: int = 1,
                  min_stiffness=(0.0, 0.0, 0.0), settings: str = "exploration"):
+        if settings not in MPC_SETTINGS:
+            raise ValueError(f"settings: must be one of {MPC_SETTINGS}, got {settings!r}")
         self.task = task
         self.settings = settings
         self.episodes = int(episodes)
@@ -46,23 +82,42 @@ class ModelGuidedExploration:
         self.mpc = self._planner()
         self.calls = 0
         """Actions planned so far."""
+        self.guiding = False
+        """Whether the MPC acts in the current episode."""
+
+    def _planner(self) -> MPCPolicy:
+        if self.settings == "exploration":
+            return exploration_mpc(self.task, self.model, horizon=self.horizon)
+        return MPCPolicy(self.model, self.task, horizon=self.horizon, action_low=self.action_low)
 
     def active(self, episode: int) -> bool:
         """Whether the MPC chooses the actions of ``episode`` (0-based): episode < I."""
         return episode < self.episodes
 
-    def act(self, obs: np.ndarray) -> np.ndarray:
+    # --- the ExplorationMechanism interface ---------------------------------------------------
+    def on_episode_start(self, episode: int) -> None:
+        """R_fitting ← ∅, forget the MPC's warm start; the MPC guides while episode < I."""
+        self.mpc.reset()
+        self.guiding = self.active(episode)
+
+    def act(self, obs: np.ndarray, learner: Learner) -> tuple[np.ndarray, str]:
+        """a_t = π^MPC(s_t) + noise while guiding (Algorithm 1), else the learner's exploration."""
+        if self.guiding:
+            return learner.noisy(self.plan(obs)), "mpc"
+        return learner.explore(obs), "actor"
+
+    def on_stored(self, s, a, s_next, learner: Learner) -> int:
+        """R_fitting ← R_fitting ∪ {(s, a, s')}; refit KLMF once R_fitting is full (Algorithm 1)."""
+        if self.guiding:
+            self.mpc.observe(s, a, s_next)
+            if self.model.ready:
+                self.model.refit()
+        return 0
+
+    def plan(self, obs: np.ndarray) -> np.ndarray:
         """π^MPC(s): normalized action (6,) in [−1, 1], before exploration noise."""
         self.calls += 1
         return self.mpc.act(np.asarray(obs, dtype=float))
-
-    def observe(self, s: np.ndarray, a: np.ndarray, s_next: np.ndarray) -> None:
-        """Add a stored transition to R_fitting (the model refits lazily at the next plan)."""
-        self.mpc.observe(s, a, s_next)
-
-    def reset(self) -> None:
-        """R_fitting ← ∅ and forget the MPC's warm start (a new episode)."""
-        self.mpc.reset()
 
     # --- checkpointing: the MPC holds closures, the model is plain data ---
     def __getstate__(self) -> dict:

@@ -1,20 +1,22 @@
 """The training loop: Algorithm 1 (DDPG with MGE and LPPR) and its baselines on SB3 learners.
 
-Per episode: reset (after an overload in ``on_overload="recover"`` mode, the env's reset performs
-the LPPR recovery — not a learner transition), empty R_fitting, then per step:
+:meth:`Trainer.run_episode` is Algorithm 1's episode, to be read beside the paper. Per episode:
+the exploration mechanism starts its episode (MGE: R_fitting ← ∅); the env resets (after an
+overload in ``on_overload="recover"`` mode its reset performs the LPPR recovery — not a learner
+transition); then per step:
 
-1. a_t = π^MPC(s_t) for the first I episodes of an MGE method, else the learner's policy;
-   add N(0, σ²) noise (not on SAC's own stochastic actions) and clip to [−1, 1];
+1. a_t from the mechanism: π^MPC(s_t) + noise for the first I episodes of an MGE method, else
+   the learner's policy + N(0, σ²) (SAC: its own sample), clipped to [−1, 1];
 2. execute; if LPPR did not act in this step (``info["lppr_active"]`` False; also not when the
-   simulation failed), store (s_t, a_t, r_t, s_{t+1}) in the replay buffer and (s_t, a_t,
-   s_{t+1}) in R_fitting; ImR then imagines rollouts from recent real states;
+   simulation failed), store (s_t, a_t, r_t, s_{t+1}) in R_DDPG and hand it to the mechanism
+   (MGE: R_fitting, refit once full; ImR: imagined rollouts);
 3. one SB3 gradient step (``model.train``) — from the first stored transition on.
 
 Why our own loop instead of SB3's ``learn`` with ``_sample_action``/``_store_transition``
 overrides: ``learn`` runs through a VecEnv that resets inside ``step`` (the LPPR recovery would
 hide in the step that overloaded), its callbacks can only stop a run *before* the last
 transition is stored, and a checkpoint taken inside it cannot capture the env between episodes.
-Here episodes are explicit, which makes Algorithm 1's episode logic (MGE phase, R_fitting reset)
+Here episodes are explicit (``vcskill.rollout.rollout``), which makes Algorithm 1's episode logic
 literal and resume exact. The SB3 pieces — networks, ``train``, replay buffer, save/load,
 logger — are used unchanged.
 """
@@ -34,9 +36,10 @@ import torch as th
 from vcskill.agents import checkpoint as ckpt
 from vcskill.agents.algorithms import load_algorithm, make_algorithm, policy_actions
 from vcskill.agents.config import TrainConfig
-from vcskill.agents.evaluation import evaluate_starts, fixed_starts
-from vcskill.agents.imr import ImaginationRollouts
-from vcskill.agents.mge import ModelGuidedExploration
+from vcskill.agents.evaluation import evaluate_starts
+from vcskill.agents.exploration import ActorExploration, ExplorationMechanism
+from vcskill.agents.imr import ImaginationExploration, ImaginationRollouts
+from vcskill.agents.mge import ModelGuidedExploration, exploration_model
 from vcskill.agents.policy import POLICY_FILE
 from vcskill.agents.runlog import (
     EpisodeRecord,
@@ -46,11 +49,11 @@ from vcskill.agents.runlog import (
     rolling_success,
     write_csv,
 )
-from vcskill.bridge.client import RemotePegInHoleEnv
-from vcskill.env import PegInHoleEnv
+from vcskill.env import LPPREventLog, PegInHoleEnv
 from vcskill.errors import UsageError
 from vcskill.files import atomic_write_text, atomic_write_with
-from vcskill.planning.mpc import exploration_model
+from vcskill.registration import make_env
+from vcskill.rollout import Step, evaluation_starts, rollout
 
 LOG_FILE = "episodes.csv"
 CURVE_FILE = "learning_curve.png"
@@ -94,22 +97,65 @@ def _make_logger(out_dir: Path, tensorboard: bool):
     return configure(str(out_dir / TENSORBOARD_DIR), ["tensorboard"])
 
 
+@dataclass
+class EpisodeStats:
+    """The bookkeeping of one training episode (what the per-episode CSV row reports)."""
+
+    mpc: int = 0
+    actor: int = 0
+    stored: int = 0
+    skipped: int = 0
+    synthetic: int = 0
+    overloads: int = 0
+    lppr_events: int = 0
+
+
+class _Behaviour:
+    """The controller of a training episode: whatever the exploration mechanism chooses, counted."""
+
+    def __init__(self, mechanism: ExplorationMechanism, learner: Trainer, stats: EpisodeStats):
+        self.mechanism, self.learner, self.stats = mechanism, learner, stats
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
+        action, source = self.mechanism.act(obs, self.learner)
+        setattr(self.stats, source, getattr(self.stats, source) + 1)
+        return action.astype(np.float32)
+
+
+def make_exploration(config: TrainConfig, rng: np.random.Generator) -> ExplorationMechanism:
+    """The exploration mechanism of ``config.method``: plain actor, MGE or ImR."""
+    if config.mechanism == "mge":
+        return ModelGuidedExploration(config.task, episodes=config.mge_episodes, model_n=config.model_n,
+                                      horizon=config.mpc_horizon, min_stiffness=config.mpc_min_stiffness,
+                                      settings=config.mpc_settings)
+    if config.mechanism == "imr":
+        return ImaginationExploration(ImaginationRollouts(
+            config.task, length=config.imr_rollout_length, rollouts_per_step=config.imr_rollouts_per_step,
+            start_window=config.imr_start_window, model_n=config.model_n, rng=rng,
+            model=exploration_model(config.task, config.model_n) if config.imr_model == "exploration" else None,
+        ))
+    return ActorExploration()
+
+
 class Trainer:
     """One run of Algorithm 1 (or a baseline), resumable at episode boundaries.
 
     Build with :meth:`fresh` or :meth:`from_checkpoint`; :meth:`run` trains to
-    ``config.episodes``. Attributes: ``env`` (PegInHoleEnv), ``model`` (the SB3 learner, its
-    ``replay_buffer`` a MixedReplayBuffer), ``explorer`` (MGE or None), ``imagination`` (ImR or
-    None), ``records``.
+    ``config.episodes``. Attributes: ``env`` (PegInHoleEnv inside an LPPREventLog), ``model``
+    (the SB3 learner, its ``replay_buffer`` a MixedReplayBuffer), ``exploration`` (the
+    mechanism: ActorExploration, ModelGuidedExploration or ImaginationExploration), ``records``.
+    The trainer is the mechanisms' :class:`~vcskill.agents.exploration.Learner`.
     """
 
     def __init__(self, config: TrainConfig, out_dir: Path, model, state: dict):
         self.config = config
         self.out_dir = out_dir
         self.model = model
-        self.env: PegInHoleEnv = state["env"]
-        self.explorer: ModelGuidedExploration | None = state["explorer"]
-        self.imagination: ImaginationRollouts | None = state["imagination"]
+        self.env: LPPREventLog = state["env"]
+        self.exploration: ExplorationMechanism = state["exploration"]
         self.noise_rng: np.random.Generator = state["noise_rng"]
         self.records: list[EpisodeRecord] = state["records"]
         self.next_episode: int = state["next_episode"]
@@ -117,33 +163,19 @@ class Trainer:
         self.wall_time_s: float = state.get("wall_time_s", 0.0)
         self.eval_time_s: float = state.get("eval_time_s", 0.0)
         self._eval_env: PegInHoleEnv | None = None
-        self._eval_starts = fixed_starts(config.task, config.eval_starts)
+        self._eval_starts = evaluation_starts(config.task, config.eval_starts)
         self.model.vcskill_config = config.to_dict()
 
     # --- construction ---------------------------------------------------------------------
     @classmethod
     def fresh(cls, config: TrainConfig, out_dir: Path) -> Trainer:
         th.set_num_threads(1)
-        if config.robot:
-            env = RemotePegInHoleEnv(config.robot, task=config.task, on_overload=config.on_overload)
-        else:
-            env = PegInHoleEnv(config.task, on_overload=config.on_overload)
+        env = LPPREventLog(make_env(config.robot or None, task=config.task, on_overload=config.on_overload))
         model = make_algorithm(config, env.observation_space, env.action_space,
                                _make_logger(out_dir, config.tensorboard))  # seeds numpy, random, torch
         seeds = np.random.SeedSequence(config.seed).spawn(2)
-        explorer = imagination = None
-        if config.mechanism == "mge":
-            explorer = ModelGuidedExploration(config.task, episodes=config.mge_episodes, model_n=config.model_n,
-                                              horizon=config.mpc_horizon, min_stiffness=config.mpc_min_stiffness,
-                                              settings=config.mpc_settings)
-        elif config.mechanism == "imr":
-            imagination = ImaginationRollouts(
-                config.task, length=config.imr_rollout_length, rollouts_per_step=config.imr_rollouts_per_step,
-                start_window=config.imr_start_window, model_n=config.model_n, rng=np.random.default_rng(seeds[1]),
-                model=exploration_model(config.task, config.model_n) if config.imr_model == "exploration" else None,
-            )
-        state = dict(env=env, explorer=explorer, imagination=imagination, noise_rng=np.random.default_rng(seeds[0]),
-                     records=[], next_episode=0, total_steps=0)
+        state = dict(env=env, exploration=make_exploration(config, np.random.default_rng(seeds[1])),
+                     noise_rng=np.random.default_rng(seeds[0]), records=[], next_episode=0, total_steps=0)
         return cls(config, out_dir, model, state)
 
     @classmethod
@@ -162,84 +194,64 @@ class Trainer:
         ckpt.restore_rng(state["rng"])  # last: loading the SB3 zip reseeded the global RNGs
         return trainer
 
-    # --- acting -----------------------------------------------------------------------------
-    def _noisy(self, action: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    # --- the Learner the mechanisms act through ---------------------------------------------
+    def noisy(self, action: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
         sigma = self.config.noise_sigma
         if sigma > 0:
-            action = action + rng.normal(0.0, sigma, size=action.shape)
+            action = action + (rng or self.noise_rng).normal(0.0, sigma, size=action.shape)
         return np.clip(action, -1.0, 1.0)
 
-    def _policy_explore(self, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    def explore(self, obs: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
         """The learner's exploration action: μ(s) + noise (DDPG, TD3), or a SAC sample."""
         action = policy_actions(self.model, np.asarray(obs, dtype=np.float32)[None], deterministic=False)[0]
-        return action if self.config.algorithm == "sac" else self._noisy(action, rng)
+        return action if self.config.algorithm == "sac" else self.noisy(action, rng)
+
+    def store_synthetic(self, obs, next_obs, action, reward, done) -> None:
+        self.model.replay_buffer.add_synthetic(obs, next_obs, action, reward, done)
 
     def deterministic_policy(self, obs: np.ndarray) -> np.ndarray:
         """The noise-free policy (SAC: its mean action)."""
         return policy_actions(self.model, np.asarray(obs, dtype=np.float32)[None], deterministic=True)[0]
 
-    def _select(self, obs: np.ndarray, episode: int) -> tuple[np.ndarray, str]:
-        if self.explorer is not None and self.explorer.active(episode):
-            return self._noisy(self.explorer.act(obs), self.noise_rng), "mpc"
-        return self._policy_explore(obs, self.noise_rng), "actor"
-
-    def _store_synthetic(self, obs, next_obs, action, reward, done) -> None:
-        self.model.replay_buffer.add_synthetic(obs, next_obs, action, reward, done)
-
-    # --- one episode ------------------------------------------------------------------------
+    # --- one episode of Algorithm 1 -----------------------------------------------------------
     def run_episode(self) -> EpisodeRecord:
-        config, env, model = self.config, self.env, self.model
-        episode = self.next_episode
+        config, model = self.config, self.model
         buffer = model.replay_buffer
-        obs, info = env.reset(seed=config.seed if episode == 0 else None)
-        start = info.get("start", "fresh")
-        lppr_events = 1 if start == "recovered" else 0
-        if self.explorer is not None:
-            self.explorer.reset()  # R_fitting ← ∅
-        if self.imagination is not None:
-            self.imagination.reset(obs)
-        feed_explorer = self.explorer is not None and self.explorer.active(episode)
-        if self.explorer is not None and episode == self.explorer.episodes and config.mge_warmup_steps:
+        episode = self.next_episode
+        self.exploration.on_episode_start(episode)  # MGE: R_fitting ← ∅
+        if config.mechanism == "mge" and episode == config.mge_episodes and config.mge_warmup_steps:
             # the actor takes over: warm start it on the MPC's experience first
             model.train(gradient_steps=config.mge_warmup_steps, batch_size=config.batch_size)
-        counts = dict(mpc=0, actor=0, stored=0, skipped=0, synthetic=0, overloads=0)
-        total, length = 0.0, 0
-        while True:
-            action, source = self._select(obs, episode)
-            action = action.astype(np.float32)
-            counts[source] += 1
-            next_obs, reward, terminated, truncated, info = env.step(action)
-            length += 1
-            total += reward
-            counts["overloads"] += int(info["overload"])
+        stats = EpisodeStats()
+
+        def learn(step: Step) -> None:
+            info = step.info
+            stats.overloads += int(info["overload"])
             if info["lppr_active"] or info["sim_error"]:
                 # u = [a, ε] was not the learner's action (eq. 20): no R_DDPG, no R_fitting
-                counts["skipped"] += 1
-                lppr_events += int(info["lppr_active"])
+                stats.skipped += 1
+                stats.lppr_events += int(info["lppr_active"])
             else:
-                buffer.add(obs[None], next_obs[None], action[None], np.array([reward], dtype=np.float32),
-                           np.array([terminated]), [{"TimeLimit.truncated": False}])
-                counts["stored"] += 1
-                if feed_explorer:
-                    self.explorer.observe(obs, action, next_obs)
-                if self.imagination is not None:
-                    self.imagination.observe(obs, action, next_obs)
-                    counts["synthetic"] += self.imagination.generate(
-                        lambda s: self._policy_explore(s, self.imagination.rng), self._store_synthetic)
+                buffer.add(step.obs[None], step.next_obs[None], step.action[None],
+                           np.array([step.reward], dtype=np.float32), np.array([step.terminated]),
+                           [{"TimeLimit.truncated": False}])  # R_DDPG ← R_DDPG ∪ (s_t, a_t, r_t, s_t+1)
+                stats.stored += 1
+                stats.synthetic += self.exploration.on_stored(step.obs, step.action, step.next_obs, self)
             if buffer.size() >= config.train_starts:
-                model.train(gradient_steps=config.gradient_steps, batch_size=config.batch_size)
+                model.train(gradient_steps=config.gradient_steps, batch_size=config.batch_size)  # critic, actor
             model.num_timesteps += 1
             self.total_steps += 1
-            obs = next_obs
-            if terminated or truncated:
-                break
+
+        outcome = rollout(self.env, _Behaviour(self.exploration, self, stats),
+                          seed=config.seed if episode == 0 else None, on_step=learn)
+        stats.lppr_events += int("lppr_event" in outcome.reset_info)  # the recovery at this reset
         model._episode_num += 1
         record = EpisodeRecord(
-            episode=episode + 1, episode_return=float(total), length=length, success=bool(info["success"]),
-            overloads=counts["overloads"], lppr_events=lppr_events,
-            action_source="mpc" if counts["mpc"] else "actor", mpc_steps=counts["mpc"], actor_steps=counts["actor"],
-            stored=counts["stored"], skipped=counts["skipped"], synthetic=counts["synthetic"], start=start,
-            out_of_workspace=bool(info["out_of_workspace"]), total_steps=self.total_steps,
+            episode=episode + 1, episode_return=outcome.episode_return, length=outcome.steps,
+            success=outcome.success, overloads=stats.overloads, lppr_events=stats.lppr_events,
+            action_source="mpc" if stats.mpc else "actor", mpc_steps=stats.mpc, actor_steps=stats.actor,
+            stored=stats.stored, skipped=stats.skipped, synthetic=stats.synthetic, start=outcome.start_kind,
+            out_of_workspace=bool(outcome.final_info["out_of_workspace"]), total_steps=self.total_steps,
         )
         if config.eval_every and (episode + 1) % config.eval_every == 0:
             started = time.perf_counter()
@@ -274,8 +286,8 @@ class Trainer:
 
     # --- persistence ------------------------------------------------------------------------
     def state(self) -> dict:
-        return dict(version=1, config=self.config.to_dict(), env=self.env, explorer=self.explorer,
-                    imagination=self.imagination, noise_rng=self.noise_rng, records=self.records,
+        return dict(version=2, config=self.config.to_dict(), env=self.env, exploration=self.exploration,
+                    noise_rng=self.noise_rng, records=self.records,
                     next_episode=self.next_episode, total_steps=self.total_steps, wall_time_s=self.wall_time_s,
                     eval_time_s=self.eval_time_s)
 
@@ -336,7 +348,7 @@ class Trainer:
             result.curve_path = self.out_dir / CURVE_FILE
             plot_learning_curve(result.curve_path, self.records, f"{config.method}, seed {config.seed}",
                                 mge_episodes=config.mge_episodes if config.mechanism == "mge" else 0)
-        events = [dict(e) for e in getattr(self.env, "lppr_events", ())]  # a remote robot keeps its own
+        events = [dict(e) for e in self.env.events]  # a remote robot keeps its own
         atomic_write_text(self.out_dir / LPPR_FILE, json.dumps(events))
         summary = {
             "method": config.method, "seed": config.seed, "episodes": len(self.records),

@@ -12,7 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from vcskill.experiments.robustness import ANGLES_DEG, run_trial, seeded_starts
+from vcskill.experiments.robustness import ANGLES_DEG, TABLE2_SEED_OFFSET, table2_trials
+from vcskill.rollout import PolicyController
 
 #: Methods of the sweep and how the paper names them.
 METHOD_LABELS = {
@@ -30,8 +31,6 @@ METHOD_LABELS = {
 }
 #: Sweep names that are a method plus TrainConfig overrides (not in the paper: our variants).
 VARIANTS = {"mge-warm": ("mge", {"mge_warmup_steps": 3000}), "imr-x": ("imr", {"imr_model": "exploration"})}
-TABLE2_SEED_OFFSET = 10_000
-"""Run r meets the Table II starts of seed TABLE2_SEED_OFFSET + r, whatever its method."""
 
 
 def _trainer(params: dict, run_dir: Path):
@@ -75,17 +74,14 @@ def training_job(params: dict, out_dir: Path) -> dict:
     torch.set_num_threads(1)
     trainer = _trainer(params, Path(out_dir) / "run")
     result = trainer.run(plot=True)
-    env = trainer.env
     events = [
         {key: event[key] for key in ("before", "after", "next", "rounds", "inside_after_one", "epsilon")}
-        for event in env.lppr_events
+        for event in trainer.env.events
     ]
-    # Table II: one deterministic trial per angle (seeded sign and offset), as in the paper's §IV.C
+    # Table II: one deterministic mirror pair (+θ, o), (−θ, −o) per angle (docs/task.md)
     angles = params.get("angles", ANGLES_DEG)
-    starts = seeded_starts(env.task, angles, 1, TABLE2_SEED_OFFSET + int(params["seed"]))
-    table2 = [
-        run_trial(env, lambda obs, info: trainer.deterministic_policy(obs), row[0]) for row in starts
-    ]
+    table2 = table2_trials(trainer.env, PolicyController(trainer.deterministic_policy), angles, 1,
+                           TABLE2_SEED_OFFSET + int(params["seed"]))
     records = result.records
     return {
         "method": params["method"],

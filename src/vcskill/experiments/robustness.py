@@ -1,18 +1,20 @@
 """Success rate against the initial angle error e_w (the protocol of the paper's Table II).
 
-One deterministic trial per controller per angle: the sign of e_w and the hidden lateral hole
-offset are drawn from a seeded generator, so every method meets the same starts.
+Every controller meets the starts of :func:`vcskill.rollout.table2_starts`: at each tilt
+magnitude θ, mirror pairs (+θ, o) and (−θ, −o) with seeded hidden offsets, so every method meets
+the same starts and both signs of tilt are tested. Trials are stored as
+``EpisodeOutcome.as_dict()``; :func:`success_by_angle` reports them per |θ| and per sign.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Sequence
 
 import numpy as np
 
 from vcskill.env import PegInHoleEnv
-from vcskill.task import TaskConfig
+from vcskill.experiments.baselines import make_baseline
+from vcskill.rollout import Controller, rollout, table2_starts
 
 #: The paper's Table II (None: not reported, "-").
 PAPER_TABLE2 = {
@@ -21,54 +23,40 @@ PAPER_TABLE2 = {
     "DDPG": (1.0, 1.0, 1.0, 0.9, 0.8, 0.6, 0.2, 0.0, None, None),
 }
 ANGLES_DEG = tuple(range(10))
+TABLE2_SEED_OFFSET = 10_000
+"""Run r meets the Table II starts of seed TABLE2_SEED_OFFSET + r, whatever its method."""
 
 
-@dataclass(frozen=True)
-class Start:
-    angle_deg: float
-    offset_mm: float
+def table2_trials(env, controller: Controller, angles: Sequence[float], trials: int, seed: int) -> list[dict]:
+    """Deterministic trials of ``controller`` on the Table II starts (2 · trials per angle)."""
+    return [rollout(env, controller, start).as_dict() for start in table2_starts(env.unwrapped.task, angles,
+                                                                                 trials, seed)]
 
 
-def seeded_starts(task: TaskConfig, angles: Sequence[float], trials: int, seed: int) -> list[list[Start]]:
-    """starts[i][j]: trial j at angle i — a random sign and a hidden offset within ±0.5 mm."""
-    rng = np.random.default_rng(seed)
-    starts = []
-    for angle in angles:
-        signs = rng.choice([-1.0, 1.0], size=trials)
-        offsets = rng.uniform(-task.hole_offset_range_mm, task.hole_offset_range_mm, size=trials)
-        starts.append([Start(float(s * angle), float(o)) for s, o in zip(signs, offsets, strict=True)])
-    return starts
-
-
-def run_trial(env: PegInHoleEnv, act: Callable[[np.ndarray, dict], np.ndarray], start: Start,
-              reset: Callable[[], None] | None = None) -> dict:
-    """One episode from a fixed start; ``act(obs, info)`` returns an action of the env's space."""
-    obs, info = env.reset(options={"angle_deg": start.angle_deg, "offset_mm": start.offset_mm})
-    if reset is not None:
-        reset()
-    peak = np.zeros(3)
-    steps = 0
-    while True:
-        obs, _, terminated, truncated, info = env.step(act(obs, info))
-        steps += 1
-        peak = np.maximum(peak, info["peak_wrench"])  # during settling, as `vcskill evaluate` reports
-        if terminated or truncated:
-            break
-    if info["success"]:
-        outcome = "success"
-    elif info["overload"]:
-        outcome = "overload"
-    elif info["out_of_workspace"]:
-        outcome = "out of workspace"
-    else:
-        outcome = "sim error" if info["sim_error"] else "time out"
-    return {"angle_deg": start.angle_deg, "offset_mm": start.offset_mm, "success": bool(info["success"]),
-            "outcome": outcome, "steps": steps, "depth_mm": info["depth_mm"], "peak_wrench": peak.tolist()}
-
-
-def success_by_angle(trials: list[dict]) -> dict[float, float]:
-    """Share of successful trials per |e_w|."""
+def success_by_angle(trials: list[dict], sign: int = 0) -> dict[float, float]:
+    """Share of successful trials per |e_w|; ``sign`` +1 or −1 keeps only that sign of tilt
+    (a 0° trial counts as both)."""
     by_angle: dict[float, list[bool]] = {}
     for t in trials:
-        by_angle.setdefault(abs(t["angle_deg"]), []).append(t["success"])
+        angle = t["angle_deg"]
+        if sign and angle * sign < 0:
+            continue
+        by_angle.setdefault(abs(angle), []).append(t["success"])
     return {a: float(np.mean(v)) for a, v in sorted(by_angle.items())}
+
+
+def baseline_job(params: dict, out_dir) -> dict:
+    """Sweep job: a non-learned controller on the starts the learned runs 0…runs−1 meet in Table II."""
+    env = PegInHoleEnv()
+    controller = make_baseline(params["name"], env.task)
+    angles = params.get("angles", ANGLES_DEG)
+    trials = []
+    for run in range(int(params["runs"])):
+        trials += table2_trials(env, controller, angles, 1, TABLE2_SEED_OFFSET + run)
+    return {"name": params["name"], "trials": trials}
+
+
+def baseline_trials(name: str, trials: int = 10, seed: int = 0, angles=ANGLES_DEG) -> list[dict]:
+    """``trials`` mirror pairs per angle of one of ``BASELINES``."""
+    env = PegInHoleEnv()
+    return table2_trials(env, make_baseline(name, env.task), angles, trials, seed)

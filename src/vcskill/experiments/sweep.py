@@ -143,20 +143,32 @@ def _run_ray(jobs: list[Job], root: Path, address: str, bar) -> list[dict]:
     return results
 
 
+class _RandomController:
+    def __init__(self, rng):
+        self.rng = rng
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs, info):
+        return self.rng.uniform(-1, 1, 6)
+
+
 def rollout_job(params: dict, out_dir: Path) -> dict:
     """A small deterministic job on the real simulator (seeded random actions), for checking backends:
     every backend must return the same numbers for the same params."""
     import numpy as np
 
     from vcskill.env import PegInHoleEnv
+    from vcskill.rollout import rollout
 
     env = PegInHoleEnv()
-    rng = np.random.default_rng(params["seed"])
-    obs, _ = env.reset(seed=params["seed"])
-    total = 0.0
-    for _ in range(int(params.get("steps", 20))):
-        obs, reward, terminated, truncated, _ = env.step(rng.uniform(-1, 1, 6))
-        total += reward
-        if terminated or truncated:
-            obs, _ = env.reset()
-    return {"return": total, "final_obs": [float(x) for x in obs], "pid": os.getpid()}
+    controller = _RandomController(np.random.default_rng(params["seed"]))
+    steps, done, total = int(params.get("steps", 20)), 0, 0.0
+    last = {}
+    while done < steps:
+        outcome = rollout(env, controller, seed=params["seed"] if done == 0 else None, max_steps=steps - done,
+                          on_step=lambda step: last.update(obs=step.next_obs))
+        done += outcome.steps
+        total += outcome.episode_return
+    return {"return": total, "final_obs": [float(x) for x in last["obs"]], "pid": os.getpid()}

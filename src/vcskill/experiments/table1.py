@@ -18,10 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
-from vcskill.controllers import PurePushController, RecoveryHeuristic
 from vcskill.env import PegInHoleEnv
+from vcskill.experiments.baselines import PurePushController, RecoveryHeuristic
 from vcskill.files import atomic_write_text, atomic_write_with
 from vcskill.models import KalmanLocalModel, LinearGaussianFit, NIWLocalModel, SpringPrior, WeightedAverageModel
+from vcskill.rollout import Step, rollout
 from vcskill.task import TaskConfig
 
 #: The paper's Table I: winning rate, mean error, error std.
@@ -61,41 +62,54 @@ def model_factories(task: TaskConfig, n: int = 5, eta=None) -> dict[str, Callabl
     }
 
 
-def collect_episodes(task: TaskConfig, n_tuples: int, seed: int, progress=None) -> list[Episode]:
-    """Roll out the exploring controller until ``n_tuples`` transitions are collected."""
-    env = PegInHoleEnv(task)
-    rng = np.random.default_rng(seed)
-    episodes: list[Episode] = []
-    total = 0
-    obs, info = env.reset(seed=seed)
-    while total < n_tuples:
-        kind = rng.choice(["heuristic", "push", "random"], p=[0.4, 0.4, 0.2])
-        if kind == "heuristic":
-            scripted = RecoveryHeuristic(task)
+class ExploringController:
+    """Table I's exploring controller. Each episode it draws one of: the recovery heuristic, a
+    constant push with a random stiffness and step, or uniformly random actions; the scripted
+    ones get N(0, σ²) noise on the normalized action (σ = EXPLORATION_NOISE)."""
+
+    def __init__(self, task: TaskConfig, rng: np.random.Generator):
+        self.task, self.rng = task, rng
+        self.kind = "random"
+        self.scripted = None
+
+    def reset(self) -> None:
+        rng = self.rng
+        self.kind = str(rng.choice(["heuristic", "push", "random"], p=[0.4, 0.4, 0.2]))
+        if self.kind == "heuristic":
+            self.scripted = RecoveryHeuristic(self.task)
         else:
             stiffness = rng.uniform([200, 500, 1], [4000, 4000, 200])
-            scripted = PurePushController(task, stiffness=tuple(stiffness), step_mm=float(rng.uniform(0.2, 1.0)))
-        s, a, s_next = [], [], []
-        while True:
-            if kind == "random":
-                action = rng.uniform(-1, 1, 6)
-            else:
-                action = env.encode_action(scripted.act(obs, info)) + rng.normal(0, EXPLORATION_NOISE, 6)
-            action = np.clip(action, -1, 1)
-            next_obs, _, terminated, truncated, info = env.step(action)
-            if not info["lppr_active"] and info["sim_error"] is None:
-                s.append(obs)
-                a.append(action)
-                s_next.append(next_obs)
-            obs = next_obs
-            if terminated or truncated or total + len(s) >= n_tuples:
-                break
-        if s:
-            episodes.append(Episode(np.array(s, float), np.array(a, float), np.array(s_next, float), kind))
-            total += len(s)
+            self.scripted = PurePushController(self.task, stiffness=tuple(stiffness),
+                                               step_mm=float(rng.uniform(0.2, 1.0)))
+
+    def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
+        if self.kind == "random":
+            action = self.rng.uniform(-1, 1, 6)
+        else:
+            action = self.scripted.act(obs, info) + self.rng.normal(0, EXPLORATION_NOISE, 6)
+        return np.clip(action, -1, 1)
+
+
+def collect_episodes(task: TaskConfig, n_tuples: int, seed: int, progress=None) -> list[Episode]:
+    """Roll out the exploring controller until ``n_tuples`` transitions are collected (LPPR
+    steps and failed simulation steps are not transitions of the learner, Algorithm 1)."""
+    env = PegInHoleEnv(task)
+    controller = ExploringController(task, np.random.default_rng(seed))
+    episodes: list[Episode] = []
+    total, first = 0, True
+    while total < n_tuples:
+        kept: list[Step] = []
+        keep = (lambda step: kept.append(step) if not step.info["lppr_active"] and step.info["sim_error"] is None
+                else None)
+        rollout(env, controller, seed=seed if first else None, on_step=keep)
+        first = False
+        kept = kept[:n_tuples - total]
+        if kept:
+            episodes.append(Episode(np.array([k.obs for k in kept], float), np.array([k.action for k in kept], float),
+                                    np.array([k.next_obs for k in kept], float), controller.kind))
+            total += len(kept)
             if progress is not None:
-                progress.update(len(s))
-        obs, info = env.reset()
+                progress.update(len(kept))
     return episodes
 
 

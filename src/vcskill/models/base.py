@@ -34,3 +34,7 @@ class LocalModel(ABC):
     @abstractmethod
     def ready(self) -> bool:
         """True once the fitting buffer holds n transitions (the planner uses the prior before)."""
+
+    def refit(self) -> None:
+        """Fit to the current R_fitting now (Algorithm 1 refits once R_fitting is full). Models
+        that fit lazily would otherwise do it at their next query, with the same result."""

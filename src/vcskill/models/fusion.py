@@ -13,8 +13,8 @@ class PriorAndFit(LocalModel):
     """Holds ``prior`` (SpringPrior) and ``linear`` (LinearGaussianFit over the same n transitions);
     both are fed every transition and emptied together. Fusion starts at ``min_samples``."""
 
-    def _init_parts(self, task: TaskConfig, n: int, eta, ridge: float, noise_floor: float, p_floor: float,
-                    default_var: float = DEFAULT_VAR, min_samples: int | None = None) -> None:
+    def __init__(self, task: TaskConfig, n: int, eta, ridge: float, noise_floor: float, p_floor: float,
+                 default_var: float = DEFAULT_VAR, min_samples: int | None = None) -> None:
         self.prior = SpringPrior(task, eta=eta, n=n, default_var=default_var, p_floor=p_floor)
         self.linear = LinearGaussianFit(n=n, ridge=ridge, noise_floor=noise_floor, fallback_var=default_var)
         self.n = self.linear.n
@@ -29,6 +29,10 @@ class PriorAndFit(LocalModel):
     def reset(self) -> None:
         self.prior.reset()
         self.linear.reset()
+
+    def refit(self) -> None:
+        if self.linear.n_samples:
+            self.linear.fit()  # cached until the next update
 
     @property
     def ready(self) -> bool:

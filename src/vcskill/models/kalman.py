@@ -97,7 +97,7 @@ class KalmanLocalModel(PriorAndFit):
             raise ValueError(f"p_mode: must be 'one_step' or 'propagated', got {p_mode!r}")
         if r_mode not in ("blr", "conditional"):
             raise ValueError(f"r_mode: must be 'blr' or 'conditional', got {r_mode!r}")
-        self._init_parts(task, n, eta, ridge, noise_floor, p_floor, default_var, min_samples)
+        super().__init__(task, n, eta, ridge, noise_floor, p_floor, default_var, min_samples)
         self.p_mode = p_mode
         self.residual_fit = bool(residual_fit)
         # residual_fit: eq. (12) is fitted to the prior's residual s' − ŝ'_prior(s, a), so z = ŝ'_prior + fit.

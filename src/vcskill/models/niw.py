@@ -91,7 +91,7 @@ class NIWLocalModel(PriorAndFit):
             if isinstance(input_cov, str):
                 raise ValueError(f"input_cov: must be 'empirical' or a positive number, got {input_cov!r}")
             input_cov = check_nonneg(input_cov, "input_cov", positive=True)
-        self._init_parts(task, n, eta, ridge, 1e-4, p_floor, default_var, min_samples)  # the fit's default floor
+        super().__init__(task, n, eta, ridge, 1e-4, p_floor, default_var, min_samples)  # the fit's default floor
         self.m = check_nonneg(m, "m")
         self.n0 = check_nonneg(n0, "n0")
         self.ridge = self.linear.ridge
@@ -185,7 +185,7 @@ class WeightedAverageModel(PriorAndFit):
         if w > 1:
             raise ValueError(f"weight: must lie in [0, 1], got {weight!r}")
         self.weight = w
-        self._init_parts(task, n, eta, ridge, noise_floor, p_floor, default_var, min_samples)
+        super().__init__(task, n, eta, ridge, noise_floor, p_floor, default_var, min_samples)
 
     def predict(self, s, a) -> tuple[np.ndarray, np.ndarray]:
         s = as_vector(s, OBS_DIM, "s")

@@ -14,7 +14,7 @@ from vcskill.planning.ilqg import (
     ilqg,
     linear_dynamics,
 )
-from vcskill.planning.mpc import MPC_ILQG_DEFAULTS, MPCPolicy, exploration_mpc, model_dynamics
+from vcskill.planning.mpc import MPC_ILQG_DEFAULTS, MPCPolicy, model_dynamics
 
 __all__ = [
     "CONVERGED_COST",
@@ -29,7 +29,6 @@ __all__ = [
     "MPCPolicy",
     "QuadraticCost",
     "TaskCost",
-    "exploration_mpc",
     "ilqg",
     "linear_dynamics",
     "model_dynamics",

@@ -171,38 +171,3 @@ class MPCPolicy:
         self._plan = None
         self.last_result = None
         self.planned_on_prior = False
-
-
-#: The MPC settings MGE explores with (docs/planning.md, "Exploration settings"). Tuned on
-#: closed-loop trials with seeds 100-104, not on the evaluation seeds.
-EXPLORATION_STIFFNESS_FLOOR = (0.05, 0.25, 0.025)
-"""Least k/k^Lmt per DOF the planner may choose. Under the clamped-spring prior (13) the predicted
-motion does not depend on k, so the cost alone drives k to 0, where the robot cannot move."""
-EXPLORATION_ACTION_WEIGHTS = (0.2, 0.0, 0.2, 0.5, 0.5, 0.5)
-"""Trust-region weights on (Δx_d, Δy_d, Δw_d) around 0 and on k around the last stiffness."""
-EXPLORATION_ENERGY_WEIGHT = 0.1
-"""Weight of the predicted largest possible potential energy (eq. 6) in the cost."""
-EXPLORATION_INITIAL_ACTION = (0.0, 0.0, 0.0, -0.8, -0.5, -0.95)
-"""First warm start and trust-region centre: a soft lateral and rotational, moderate vertical spring."""
-EXPLORATION_ETA = (0.99, 0.5, 0.99)
-"""Clamping probabilities η of the planning prior (13): the peg slides along y inside the hole, so η_y < 1."""
-
-
-def exploration_model(task: TaskConfig, n: int = 5) -> LocalModel:
-    """KLMF as the exploration planner uses it: η of EXPLORATION_ETA, the fit on the prior's residual."""
-    from vcskill.models import KalmanLocalModel
-
-    return KalmanLocalModel(task, n=n, eta=np.asarray(EXPLORATION_ETA, dtype=float), residual_fit=True)
-
-
-def exploration_mpc(task: TaskConfig, model: LocalModel | None = None, horizon: int = 1, **options) -> MPCPolicy:
-    """π^MPC as MGE uses it: one-step iLQG on KLMF (n = 5), the prior while R_fitting fills."""
-    from vcskill.models import SpringPrior
-
-    floor = np.asarray(EXPLORATION_STIFFNESS_FLOOR, dtype=float)
-    low = np.concatenate([-np.ones(3), 2.0 * floor - 1.0])
-    cost = TaskCost(task, action_weights=EXPLORATION_ACTION_WEIGHTS, energy_weight=EXPLORATION_ENERGY_WEIGHT)
-    options = {"action_low": low, "cost": cost, "initial_action": np.array(EXPLORATION_INITIAL_ACTION)} | options
-    eta = np.asarray(EXPLORATION_ETA, dtype=float)
-    model = model if model is not None else exploration_model(task)
-    return MPCPolicy(model, task, horizon=horizon, prior=SpringPrior(task, eta=eta), **options)

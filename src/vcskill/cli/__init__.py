@@ -1,24 +1,26 @@
 """The ``vcskill`` command line: train | evaluate | reproduce | render | serve-sim.
 
-Each subsystem owns its subcommand through two functions, ``add_arguments(parser)`` and
-``run(args) -> exit code``, imported lazily so ``vcskill --help`` stays fast.
+Each subcommand is a module with two functions, ``add_arguments(parser)`` and ``run(args) -> exit
+code``; those modules import their heavy dependencies (torch, SB3, MuJoCo) inside ``run``, so
+``vcskill --help`` stays fast.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 
+from vcskill.bridge import commands as serve_sim
+from vcskill.cli import evaluate, render, reproduce, train
 from vcskill.errors import UsageError  # re-exported: subcommands raise it for bad input
 
 # subcommand -> (module, help line)
 COMMANDS = {
-    "train": ("vcskill.agents.commands", "learn an insertion policy (DDPG, DDPG-MGE, DDPG-ImR, TD3, SAC ...)"),
-    "evaluate": ("vcskill.agents.evaluate", "deterministic evaluation of a trained run over initial angles"),
-    "reproduce": ("vcskill.experiments.commands", "reproduce the paper's Table I, Fig. 4, Table II, Fig. 5"),
-    "render": ("vcskill.render_command", "draw the env (a PNG per step) under a scripted controller"),
-    "serve-sim": ("vcskill.bridge.commands", "serve the simulator over the robot socket protocol"),
+    "train": (train, "learn an insertion policy (DDPG, DDPG-MGE, DDPG-ImR, TD3, SAC ...)"),
+    "evaluate": (evaluate, "deterministic evaluation of a trained run over initial angles, both signs"),
+    "reproduce": (reproduce, "reproduce the paper's Table I, Fig. 4, Table II, Fig. 5"),
+    "render": (render, "draw the env (PNG frames and a GIF) under a baseline or a trained run"),
+    "serve-sim": (serve_sim, "serve the simulator over the robot socket protocol"),
 }
 
 
@@ -33,13 +35,7 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict]:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     modules = {}
-    for name, (module_name, help_line) in COMMANDS.items():
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as exc:
-            if exc.name and module_name.startswith(exc.name):
-                continue  # subsystem not installed in this build
-            raise
+    for name, (module, help_line) in COMMANDS.items():
         command = sub.add_parser(name, help=help_line, description=module.__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
         module.add_arguments(command)

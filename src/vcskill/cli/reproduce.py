@@ -64,7 +64,7 @@ def parse_methods(spec) -> list[str]:
 
 
 def parse_table2_angles(spec: str) -> list[float]:
-    from vcskill.agents.evaluate import parse_angles
+    from vcskill.cli.evaluate import parse_angles
 
     angles = parse_angles(spec)
     if any(a < 0 or a >= 15 for a in angles):
@@ -131,7 +131,7 @@ def _learning(args, methods: list[str], angles: list[float]) -> dict:
     ]
     if args.target in ("table2", "all"):
         jobs += [Job(f"baseline/{name.replace(' ', '-').replace('(', '').replace(')', '')}",
-                     "vcskill.experiments.baselines:baseline_job", {"name": name, "runs": args.runs, "angles": angles},
+                     "vcskill.experiments.robustness:baseline_job", {"name": name, "runs": args.runs, "angles": angles},
                      cost=0.5 * args.runs)
                  for name in BASELINES]
     root = args.out / "runs"

@@ -1,0 +1,119 @@
+"""Evaluate a trained policy deterministically over initial tilts, both signs (Table II protocol).
+
+For each tilt magnitude θ in --angles, --trials mirror pairs of noise-free episodes: (+θ, o) and
+(−θ, −o), with hidden lateral hole offsets o drawn (seeded by --seed) from the training range
+(±0.5 mm). The task is mirror-symmetric, so a learned skill inserts from both. Prints the
+success at +θ, −θ and both side by side, then per signed angle the mean steps to insert
+(successful trials), how the others ended (overload, leaving the workspace, time-out, simulation
+error) and the peak wrench.
+
+examples:
+  vcskill evaluate runs/mge-0 --angles 0:9 --trials 10
+  vcskill evaluate runs/mge-0/policy.zip --angles 0,3,6 --trials 5 --csv table2-mge.csv
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+from vcskill.errors import UsageError
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("run", metavar="RUN", help="a run folder written by `vcskill train`, or its policy.zip")
+    parser.add_argument("--angles", default="0:9", metavar="SPEC",
+                        help="tilt magnitudes in degrees: A:B (step 1, inclusive), A:B:STEP, or a list A,B,C "
+                             "(default 0:9); each is tested at +θ and −θ")
+    parser.add_argument("--trials", type=int, default=10, metavar="N",
+                        help="mirror pairs per angle: N episodes at +θ and N at −θ (default 10)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the hidden offsets (default 0)")
+    parser.add_argument("--csv", metavar="FILE", help="also write the table as CSV")
+
+
+def parse_angles(spec: str) -> list[float]:
+    """'0:9' -> [0, 1, ..., 9]; '0:9:0.5'; '0,3,6'. Raises ValueError naming --angles."""
+    try:
+        if ":" in spec:
+            parts = [float(p) for p in spec.split(":")]
+            if len(parts) not in (2, 3):
+                raise ValueError
+            start, stop = parts[0], parts[1]
+            step = parts[2] if len(parts) == 3 else 1.0
+            if step <= 0 or stop < start:
+                raise ValueError
+            count = int(math.floor((stop - start) / step + 1e-9)) + 1
+            angles = [start + i * step for i in range(count)]
+        else:
+            angles = [float(p) for p in spec.split(",") if p.strip()]
+    except ValueError:
+        raise UsageError(f"--angles: cannot read {spec!r}; use A:B, A:B:STEP or A,B,C (degrees)") from None
+    if not angles or not all(math.isfinite(a) for a in angles):
+        raise UsageError(f"--angles: no finite angle in {spec!r}")
+    return angles
+
+
+def run(args: argparse.Namespace) -> int:
+    angles = parse_angles(args.angles)
+    if args.trials < 1:
+        raise UsageError(f"--trials: must be ≥ 1, got {args.trials}")
+    if any(a < 0 for a in angles):
+        raise UsageError(f"--angles: give tilt magnitudes ≥ 0; both signs are tested (got {args.angles!r})")
+    from vcskill.agents.policy import load_policy
+
+    policy = load_policy(args.run)
+    task = policy.config.task
+    limit = task.workspace_angle_deg
+    bad = [a for a in angles if abs(a) >= limit]
+    if bad:
+        raise UsageError(f"--angles: {bad} lie outside the workspace (|angle| < {limit}°)")
+    from vcskill.agents.evaluation import evaluate_angles
+
+    results = evaluate_angles(policy.act, task, angles, args.trials, seed=args.seed)
+    config = policy.config
+    print(f"{policy.path}: {config.method}, seed {config.seed}, deterministic; per angle {args.trials} mirror "
+          f"pairs (+θ, o), (−θ, −o) of seeded offsets (--seed {args.seed})")
+    print(_side_by_side(angles, results))
+    rows = [_row(r) for r in results]
+    _print_table(HEADER, rows)
+    if args.csv:
+        from vcskill.files import atomic_write_text
+
+        atomic_write_text(args.csv, "\n".join(",".join(row) for row in [HEADER, *rows]) + "\n")
+        print(f"wrote {args.csv}")
+    return 0
+
+
+HEADER = ["angle_deg", "trials", "success_rate", "steps_to_insert", "overload_rate", "out_of_workspace_rate",
+          "timeout_rate", "sim_error_rate", "peak_fx_N", "peak_fy_N", "peak_mw_Nm"]
+
+
+def _row(r) -> list[str]:
+    return [f"{r.angle_deg:g}", str(r.trials), f"{r.success_rate:.2f}",
+            "-" if r.mean_steps_to_insert is None else f"{r.mean_steps_to_insert:.1f}",
+            f"{r.overload_rate:.2f}", f"{r.out_of_workspace_rate:.2f}", f"{r.timeout_rate:.2f}",
+            f"{r.sim_error_rate:.2f}", *(f"{p:.2f}" for p in r.peak_wrench)]
+
+
+def _side_by_side(angles, results) -> str:
+    """Success at +θ, −θ and both, one column per |θ|."""
+    by_angle = {r.angle_deg: r for r in results}
+    head, plus, minus, both = ["|θ| [°]"], ["+θ"], ["−θ"], ["both"]
+    for a in angles:
+        p, m = by_angle[float(a)], by_angle.get(-float(a), by_angle[float(a)])
+        head.append(f"{a:g}")
+        plus.append(f"{p.success_rate:.2f}" if a else "")
+        minus.append(f"{m.success_rate:.2f}" if a else "")
+        total = p.trials + (m.trials if a else 0)
+        rate = (p.success_rate * p.trials + (m.success_rate * m.trials if a else 0)) / total
+        both.append(f"{rate:.2f}")
+    widths = [max(len(row[i]) for row in (head, plus, minus, both)) for i in range(len(head))]
+    return "\n".join("  ".join(c.rjust(w) for c, w in zip(row, widths, strict=True))
+                     for row in (head, plus, minus, both))
+
+
+def _print_table(header: list[str], rows: list[list[str]]) -> None:
+    widths = [max(len(h), *(len(row[i]) for row in rows)) for i, h in enumerate(header)]
+    print("  ".join(h.rjust(w) for h, w in zip(header, widths, strict=True)))
+    for row in rows:
+        print("  ".join(c.rjust(w) for c, w in zip(row, widths, strict=True)))

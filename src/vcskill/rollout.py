@@ -1,0 +1,217 @@
+"""One way to run an episode: the ``Controller`` protocol, ``rollout`` and the start generators.
+
+Every episode in vcskill — a deterministic evaluation, a Table II trial, a scripted baseline, a
+Table I collection, a training episode of Algorithm 1, a rendered film — goes through
+:func:`rollout`, which returns one :class:`EpisodeOutcome` with one :class:`Ending`.
+
+Starts. :func:`evaluation_starts` gives the fixed starts of the periodic evaluation (tilts evenly
+spaced over the training range ±a, so both signs); :func:`table2_starts` gives the Table II
+starts: at every tilt magnitude θ, each trial is a **mirror pair** (+θ, o) and (−θ, −o) with a
+seeded hidden offset o. The task is mirror-symmetric (x → −x, w → −w), so the pair is the same
+problem seen in a mirror: a policy that has learned the skill inserts from both; results are
+reported per sign and together (docs/task.md, "Table II starts").
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from enum import Enum
+from typing import Protocol
+
+import numpy as np
+
+from vcskill.task import TaskConfig, denormalize_action
+
+
+class Ending(str, Enum):
+    """How an episode ended (the first that applies, in this order)."""
+
+    SUCCESS = "success"
+    OVERLOAD = "overload"
+    OUT_OF_WORKSPACE = "out of workspace"
+    SIM_ERROR = "sim error"
+    TIME_OUT = "time out"
+    """T steps (or the caller's ``max_steps``) without any of the above."""
+
+
+def ending_of(info: dict) -> Ending:
+    """The ending an env's last ``info`` reports."""
+    if info["success"]:
+        return Ending.SUCCESS
+    if info["overload"]:
+        return Ending.OVERLOAD
+    if info["out_of_workspace"]:
+        return Ending.OUT_OF_WORKSPACE
+    if info["sim_error"]:
+        return Ending.SIM_ERROR
+    return Ending.TIME_OUT
+
+
+class Controller(Protocol):
+    """Anything that acts in the env: scripted baselines, the MPC, a trained policy, a learner.
+
+    ``act`` returns a *normalized* action (6,) in [−1, 1] (the registered env's space);
+    :func:`rollout` converts it for an env with ``normalized=False``.
+    """
+
+    def reset(self) -> None:
+        """A new episode begins (called after ``env.reset``)."""
+
+    def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
+        """The action for observation ``obs`` (13,) and the env's latest ``info``."""
+
+
+class PolicyController:
+    """A stateless policy ``obs -> normalized action`` (a trained actor) as a Controller."""
+
+    def __init__(self, policy: Callable[[np.ndarray], np.ndarray]):
+        self.policy = policy
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
+        return np.clip(np.asarray(self.policy(obs), dtype=np.float32), -1.0, 1.0)
+
+
+@dataclass(frozen=True)
+class Start:
+    """A fresh start: initial tilt e_w and hidden lateral hole offset."""
+
+    angle_deg: float
+    offset_mm: float
+
+    def options(self) -> dict:
+        return {"angle_deg": float(self.angle_deg), "offset_mm": float(self.offset_mm)}
+
+    def mirrored(self) -> Start:
+        """The same start seen in the mirror x → −x, w → −w."""
+        return Start(-self.angle_deg, -self.offset_mm)
+
+
+@dataclass(frozen=True)
+class Step:
+    """One transition as ``on_step`` sees it; ``t`` counts from 0."""
+
+    t: int
+    obs: np.ndarray
+    action: np.ndarray
+    reward: float
+    next_obs: np.ndarray
+    terminated: bool
+    truncated: bool
+    info: dict
+
+
+@dataclass(frozen=True)
+class EpisodeOutcome:
+    """One episode, however it was run."""
+
+    angle_deg: float
+    """Initial tilt (as the reset reported it; a recovered start keeps the pose it had)."""
+    offset_mm: float
+    """Hidden lateral hole offset."""
+    ending: Ending
+    steps: int
+    episode_return: float
+    peak_wrench: tuple[float, float, float]
+    """Largest |f_x| [N], |f_y| [N], |m_w| [N·m] seen during the episode (settling included)."""
+    depth_mm: float
+    """Insertion depth at the end."""
+    first_overload_depth_mm: float | None
+    """Depth at the first overload (None: none)."""
+    start_kind: str
+    """'fresh' or 'recovered' (LPPR recovery at the reset, ``on_overload="recover"``)."""
+    reset_info: dict
+    final_info: dict
+
+    @property
+    def success(self) -> bool:
+        return self.ending is Ending.SUCCESS
+
+    @property
+    def overload(self) -> bool:
+        return self.ending is Ending.OVERLOAD
+
+    @property
+    def out_of_workspace(self) -> bool:
+        return self.ending is Ending.OUT_OF_WORKSPACE
+
+    def as_dict(self) -> dict:
+        """JSON-friendly summary (the sweep caches Table II trials in this form)."""
+        return {"angle_deg": self.angle_deg, "offset_mm": self.offset_mm, "success": self.success,
+                "outcome": self.ending.value, "steps": self.steps, "depth_mm": self.depth_mm,
+                "peak_wrench": list(self.peak_wrench)}
+
+
+def rollout(env, controller: Controller, start: Start | None = None, *, seed: int | None = None,
+            on_step: Callable[[Step], None] | None = None, max_steps: int | None = None) -> EpisodeOutcome:
+    """Run one episode of ``controller`` in ``env`` and classify how it ended.
+
+    start: a fresh start (None: the env's own draw, or its LPPR-recovered state after an
+    overload). seed: passed to ``env.reset``. on_step: called after every step with its
+    :class:`Step`. max_steps: stop earlier than the env's T (the ending is then a time-out).
+    """
+    obs, info = env.reset(seed=seed, options=None if start is None else start.options())
+    reset_info = info
+    controller.reset()
+    normalized = getattr(env.unwrapped, "normalized", True)
+    task = env.unwrapped.task
+    peak = np.abs(np.asarray(info["wrench"], dtype=float))
+    total, t = 0.0, 0
+    first_overload_depth = None
+    while True:
+        action = np.asarray(controller.act(obs, info))
+        env_action = action if normalized else denormalize_action(action, task)
+        next_obs, reward, terminated, truncated, info = env.step(env_action)
+        total += reward
+        peak = np.maximum(peak, info["peak_wrench"])
+        if info["overload"] and first_overload_depth is None:
+            first_overload_depth = float(info["depth_mm"])
+        if on_step is not None:
+            on_step(Step(t, obs, action, float(reward), next_obs, bool(terminated), bool(truncated), info))
+        t += 1
+        obs = next_obs
+        if terminated or truncated or (max_steps is not None and t >= max_steps):
+            break
+    return EpisodeOutcome(
+        angle_deg=float(reset_info.get("angle_deg", start.angle_deg if start else 0.0)),
+        offset_mm=float(reset_info.get("offset_mm", start.offset_mm if start else 0.0)),
+        ending=ending_of(info), steps=t, episode_return=float(total),
+        peak_wrench=tuple(float(p) for p in peak), depth_mm=float(info["depth_mm"]),
+        first_overload_depth_mm=first_overload_depth, start_kind=reset_info.get("start", "fresh"),
+        reset_info=reset_info, final_info=info,
+    )
+
+
+# --- starts ----------------------------------------------------------------------------------
+def evaluation_starts(task: TaskConfig, count: int) -> list[Start]:
+    """``count`` fixed starts over the training range, the same for every run (periodic evaluation).
+
+    Tilts evenly spaced on [−a, a] (a = train_angle_range_deg: both signs), offsets evenly spaced
+    on [−r, r] and paired with the tilts in a fixed shuffled order, so tilt and offset are not
+    correlated.
+    """
+    a, r = task.train_angle_range_deg, task.hole_offset_range_mm
+    if count == 1:
+        return [Start(0.0, 0.0)]
+    angles = np.linspace(-a, a, count)
+    offsets = np.linspace(-r, r, count)[np.random.default_rng(20190101).permutation(count)]
+    return [Start(float(x), float(y)) for x, y in zip(angles, offsets, strict=True)]
+
+
+def table2_starts(task: TaskConfig, angles: Sequence[float], trials: int, seed: int) -> list[Start]:
+    """Table II starts: for each tilt magnitude θ in ``angles`` and each of ``trials`` seeded hidden
+    offsets o ~ U(−r, r), the mirror pair (+θ, o), (−θ, −o). 2 · trials starts per angle."""
+    if trials < 1:
+        raise ValueError(f"trials: must be ≥ 1, got {trials}")
+    if any(a < 0 for a in angles):
+        raise ValueError(f"angles: give tilt magnitudes ≥ 0 (both signs are tested), got {list(angles)}")
+    rng = np.random.default_rng(seed)
+    starts = []
+    for angle in angles:
+        for offset in rng.uniform(-task.hole_offset_range_mm, task.hole_offset_range_mm, size=trials):
+            start = Start(float(angle), float(offset))
+            starts += [start, start.mirrored()]
+    return starts
