@@ -26,7 +26,7 @@ from __future__ import annotations
 import json
 import shutil
 import time
-from collections import OrderedDict
+from collections import Counter, OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -101,8 +101,8 @@ def _make_logger(out_dir: Path, tensorboard: bool):
 class EpisodeStats:
     """The bookkeeping of one training episode (what the per-episode CSV row reports)."""
 
-    mpc: int = 0
-    actor: int = 0
+    acted: Counter = field(default_factory=Counter)
+    """Steps by who chose the action: 'mpc' or 'actor'."""
     stored: int = 0
     skipped: int = 0
     synthetic: int = 0
@@ -121,7 +121,7 @@ class _Behaviour:
 
     def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
         action, source = self.mechanism.act(obs, self.learner)
-        setattr(self.stats, source, getattr(self.stats, source) + 1)
+        self.stats.acted[source] += 1
         return action.astype(np.float32)
 
 
@@ -249,7 +249,8 @@ class Trainer:
         record = EpisodeRecord(
             episode=episode + 1, episode_return=outcome.episode_return, length=outcome.steps,
             success=outcome.success, overloads=stats.overloads, lppr_events=stats.lppr_events,
-            action_source="mpc" if stats.mpc else "actor", mpc_steps=stats.mpc, actor_steps=stats.actor,
+            action_source="mpc" if stats.acted["mpc"] else "actor", mpc_steps=stats.acted["mpc"],
+            actor_steps=stats.acted["actor"],
             stored=stats.stored, skipped=stats.skipped, synthetic=stats.synthetic, start=outcome.start_kind,
             out_of_workspace=bool(outcome.final_info["out_of_workspace"]), total_steps=self.total_steps,
         )

@@ -75,8 +75,7 @@ class NIWLocalModel(PriorAndFit):
         self,
         task: TaskConfig,
         n: int = 5,
-        m: float = 1.0,
-        n0: float = 1.0,
+        m: float = 1.0, n0: float = 1.0,  # NIW strengths of μ0 and Φ
         eta=None,
         ridge: float = 1e-3,
         mean: str = "blend",
