@@ -105,3 +105,38 @@ def test_start_places_the_tip_with_a_compliance_centre_offset():
         tip = env.unwrapped.robot.tip_position
         expected_y = start_height(task, math.radians(angle)) + task.start_gap_mm * 1e-3
         np.testing.assert_allclose(tip, [0.0, expected_y], atol=1e-9, err_msg=f"{angle}°")
+
+
+def test_a_bridged_peg_that_chattered_at_1ms_settles():
+    """The pure MPC from 6° bridges the mouth; at the 1 ms step one of its steps chattered in a limit
+    cycle for the whole 2000-substep budget (residual 3.7 N: "did not settle"). The finer step
+    taken after settle_refine_after resolves it: no step fails, and every settled step is in
+    quasi-static equilibrium."""
+    from vcskill.experiments.baselines import MPCController
+    from vcskill.sim import PhysicsConfig
+
+    env = PegInHoleEnv()
+    steps = []
+    outcome = rollout(env, MPCController(env.task), Start(6.0, 0.2863194711504502), on_step=steps.append)
+    assert outcome.ending.value != "sim error", steps[-1].info["sim_error"]
+    refined = [s.info for s in steps if s.info["substeps"] > env.unwrapped.robot.physics.settle_refine_after]
+    assert refined, "this start needs the finer step at least once"
+    assert all(i["settled"] and i["residual"] < 0.03 for i in refined), [(i["settled"], i["residual"]) for i in refined]
+    assert env.unwrapped.robot.model.opt.timestep == PhysicsConfig().timestep  # restored after the step
+
+
+def test_refinement_leaves_steps_that_settle_in_time_unchanged():
+    """A step that settles before settle_refine_after is bit for bit what it was without refinement."""
+    from vcskill.sim import PhysicsConfig
+
+    poses = []
+    for physics in (PhysicsConfig(), PhysicsConfig(settle_refine_after=10**9)):
+        env = PegInHoleEnv(physics=physics, normalized=False)
+        env.reset(seed=0, options={"angle_deg": 2.0, "offset_mm": 0.1})
+        trace = []
+        for dy in (1e-3, -1e-3, -1e-3, -1e-3, -1e-3):
+            _, _, _, _, info = physical_step(env, dy=dy, k=(1000.0, 2000.0, 5.0))
+            assert info["substeps"] < physics.settle_refine_after or physics.settle_refine_after > 10**8
+            trace.append(info["pose"])
+        poses.append(np.array(trace))
+    assert np.array_equal(poses[0], poses[1])

@@ -44,7 +44,14 @@ class PhysicsConfig:
     settle_min_substeps: int = 20
     """Never stop settling before this (the reference filter needs a few time constants)."""
     settle_max_substeps: int = 2000
-    """Cap on substeps per control step."""
+    """Cap on the settling time per control step, in substeps of ``timestep`` (2 s simulated)."""
+    settle_refine_after: int = 1000
+    """Substeps after which a step that has not settled continues at ``timestep / settle_refine_factor``.
+    A wedged or bridged peg (5–9° tilts) can chatter in a limit cycle at the 1 ms step — the same
+    state recurs every few substeps, the speeds never fall — and a finer step resolves its contact
+    and settles it; the quasi-static equilibrium does not depend on the step (docs/task.md)."""
+    settle_refine_factor: int = 2
+    """Divisor of the timestep for the rest of such a step (its budget is counted in simulated time)."""
     settle_residual_tol: float = 0.5
     """A step that hits the cap is still accepted when its equilibrium residual is below this
     [N or N·m] (slow stick-slip creep); above it the step "does not settle" (sim_error)."""

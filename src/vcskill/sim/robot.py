@@ -133,9 +133,15 @@ class StiffnessRobot:
         self.data.ctrl[:3] = self.reference
         peak = np.abs(self.sensed_wrench())
         substeps, settled, diverged = 0, False, False
-        while substeps < p.settle_max_substeps:
+        # the budget in fine substeps: a base substep costs settle_refine_factor, a fine one 1
+        budget, cost, spent = p.settle_max_substeps * p.settle_refine_factor, p.settle_refine_factor, 0
+        while spent < budget:
+            if cost > 1 and substeps >= p.settle_refine_after:
+                # not settled yet: a chattering contact settles at a finer step (PhysicsConfig)
+                self.model.opt.timestep, cost = p.timestep / p.settle_refine_factor, 1
             mujoco.mj_step(self.model, self.data, nstep=p.settle_chunk)
             substeps += p.settle_chunk
+            spent += cost * p.settle_chunk
             qpos, qvel = self.data.qpos[:3], self.data.qvel[:3]
             if not (np.all(np.isfinite(qpos)) and np.all(np.isfinite(qvel))) or np.any(np.abs(qpos[:2]) > 1.0):
                 diverged = True
@@ -146,6 +152,7 @@ class StiffnessRobot:
                 if np.all(np.abs(self.data.act[:3] - self.reference) < 1e-3 * self._speed_tol):
                     settled = True
                     break
+        self.model.opt.timestep = p.timestep
         wrench = self.sensed_wrench()
         if diverged:
             return SettleResult(
