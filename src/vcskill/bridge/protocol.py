@@ -35,6 +35,8 @@ ACTION_NAMES = ("dx_d", "dy_d", "dw_d", "k_x", "k_y", "k_w")
 RESET_OPTION_KEYS = ("angle_deg", "offset_mm", "fresh")
 MAX_ID_CHARS = 64
 MAX_SEED = 2**64
+MAX_NESTING = 32
+"""Deepest nesting of arrays/objects a request may have (the request object itself is level 1)."""
 
 #: code -> (fatal: the server closes the connection after replying, meaning)
 ERRORS: dict[str, tuple[bool, str]] = {
@@ -163,6 +165,16 @@ def _finite_float(text: str) -> float:
     return value
 
 
+def _finite_int(text: str) -> int:
+    value = int(text)  # beyond 4300 digits Python itself raises ValueError
+    if len(text) > 308:  # a literal of at most 308 characters is below 1e308: it fits a double
+        try:
+            float(value)
+        except OverflowError:
+            raise ValueError(f"number {text[:40]}... overflows a double") from None
+    return value
+
+
 def _no_duplicates(pairs):
     result = {}
     for key, value in pairs:
@@ -173,24 +185,45 @@ def _no_duplicates(pairs):
 
 
 _DECODER = json.JSONDecoder(
-    parse_constant=_reject_constant, parse_float=_finite_float, object_pairs_hook=_no_duplicates
+    parse_constant=_reject_constant, parse_float=_finite_float, parse_int=_finite_int,
+    object_pairs_hook=_no_duplicates,
 )
+
+
+def _deeper_than(value, limit: int) -> bool:
+    """True when ``value`` nests arrays/objects more than ``limit`` levels (iterative: no recursion)."""
+    stack = [(value, 1)]
+    while stack:
+        item, depth = stack.pop()
+        children = item.values() if isinstance(item, dict) else item if isinstance(item, list) else None
+        if children is None:
+            continue
+        if depth > limit:
+            return True
+        stack.extend((child, depth + 1) for child in children)
+    return False
 
 
 def decode(line: bytes) -> dict:
     """Parse one line (without its newline) strictly; raises :class:`ProtocolError`.
 
-    Refused: invalid UTF-8, anything but one JSON object, ``NaN``/``Infinity`` tokens, numbers
-    that overflow a double, duplicate keys, integers beyond 4300 digits, absurd nesting.
+    Refused: invalid UTF-8 (a BOM too), anything but one JSON object, ``NaN``/``Infinity``
+    tokens, numbers (integer or not) that overflow a double, duplicate keys, nesting deeper than
+    :data:`MAX_NESTING`.
     """
     try:
         text = line.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise ProtocolError("bad_json", f"not UTF-8: {exc.reason} at byte {exc.start}") from None
+    if text.startswith("\ufeff"):
+        raise ProtocolError("bad_json", "a byte order mark (BOM) is not allowed before the JSON object")
     try:
         value = _DECODER.decode(text)  # JSON whitespace (incl. a trailing \r) is allowed around the value
     except (ValueError, RecursionError) as exc:  # JSONDecodeError is a ValueError
         raise ProtocolError("bad_json", _short(str(exc) or type(exc).__name__)) from None
+    # only a line with many brackets can nest deeply: the depth walk stays off the hot path
+    if line.count(b"[") + line.count(b"{") > MAX_NESTING and _deeper_than(value, MAX_NESTING):
+        raise ProtocolError("bad_json", f"nested deeper than {MAX_NESTING} levels")
     if not isinstance(value, dict):
         raise ProtocolError("bad_request", f"a message must be a JSON object, got {type(value).__name__}")
     return value
