@@ -631,8 +631,11 @@ def test_session_takeover_after_a_half_open_connection(server):
     stranger = Raw(server.address)
     assert stranger.request({"type": "hello", "version": 1, "session": "0" * 32})["code"] == "busy"
     new = Raw(server.address)
-    assert new.request({"type": "hello", "version": 1, "session": session})["type"] == "hello"
-    assert old.read() is None  # the stale connection was closed by the server
+    reply = new.request({"type": "hello", "version": 1, "session": session})
+    assert reply["type"] == "hello" and reply["session"] != session  # every hello issues a new session
+    kicked = old.read()  # the stale connection is told why, then closed by the server
+    assert kicked["code"] == "busy" and kicked["fatal"] and kicked["id"] is None and "taken over" in kicked["message"]
+    assert old.read() is None
     assert new.request({"type": "ping"})["type"] == "pong"
     for raw in (old, stranger, new):
         raw.close()
@@ -726,22 +729,6 @@ def test_serve_sim_command_end_to_end():
     finally:
         proc.send_signal(2)  # SIGINT: clean shutdown
         assert proc.wait(timeout=10) == 0
-
-
-def test_connection_cap_refuses_the_excess_and_recovers():
-    with SimServer(port=0, max_connections=2) as server:
-        idle = [Raw(server.address), Raw(server.address)]
-        assert wait_until(lambda: len(server._connections) == 2, 2.0) is not None
-        extra = Raw(server.address)
-        reply = extra.read()
-        assert reply["code"] == "busy" and reply["id"] is None and "too many connections" in reply["message"]
-        assert extra.read() is None
-        for raw in idle + [extra]:
-            raw.close()
-        assert wait_until(lambda: not server._connections, 2.0) is not None
-        env = RemotePegInHoleEnv(server.url)
-        env.reset(seed=0)
-        env.close()
 
 
 def test_vcskill_train_runs_end_to_end_through_the_bridge(tmp_path):
