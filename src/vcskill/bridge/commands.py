@@ -3,12 +3,16 @@
 A learner connects with `vcskill train --robot tcp://HOST:PORT` or
 `gymnasium.make("vcskill/PegInHole2D-v0", robot="tcp://HOST:PORT")`. The server clips actions to
 the limits of eq. (3), applies LPPR on overload, and holds the robot (x_d <- x) when no command
-arrives within --timeout seconds. One learner at a time.
+arrives within --timeout seconds. One learner at a time; connections that have not said hello
+share --max-connections - 1 slots (a new one evicts the oldest), so they cannot lock it out.
 
 Safe by default: it binds to 127.0.0.1. Binding to any other address is refused unless a token
-is set (--token, or $VCSKILL_ROBOT_TOKEN, which keeps it out of the process list); the learner
-then passes the same token. The token authenticates, it does not encrypt: outside a trusted
-network, tunnel the port (e.g. ssh -L).
+of at least 16 characters (8 different) is set (--token, or $VCSKILL_ROBOT_TOKEN, which keeps it
+out of the process list); the learner then passes the same token. The token authenticates, it
+does not encrypt: outside a trusted network, tunnel the port (e.g. ssh -L).
+
+SIGTERM (a service manager's stop) and SIGINT (Ctrl-C) both stop it cleanly: the robot holds
+(x_d <- x), a connected learner gets `shutting_down`, the exit status is 0.
 """
 
 from __future__ import annotations
@@ -16,7 +20,10 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import signal
 import sys
+import threading
+import time
 import tomllib
 from pathlib import Path
 
@@ -37,6 +44,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f"(default {DEFAULT_WATCHDOG_S:g})")
     parser.add_argument("--idle-timeout", type=float, default=300.0,
                         help="close a learner's connection after this many seconds without a request (default 300)")
+    parser.add_argument("--handshake-timeout", type=float, default=2.0,
+                        help="close a connection that has not said hello after this many seconds (default 2)")
+    parser.add_argument("--max-connections", type=int, default=8,
+                        help="concurrent connections: the learner plus this minus one not yet authenticated; "
+                             "a new one evicts the oldest of those (default 8)")
     parser.add_argument("--on-overload", choices=ON_OVERLOAD_MODES, default="recover",
                         help="what follows an overload: end the episode and recover on reset, or continue "
                              "with LPPR in the next step (default recover)")
@@ -58,6 +70,19 @@ def load_task(path: Path | None) -> TaskConfig:
     return TaskConfig.from_dict(values.get("task", values))
 
 
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
+_POLL_S = 0.1  # how often the main thread looks for a stop signal
+
+
+def _catch_stop_signals(received: list) -> dict:
+    """Record SIGTERM and SIGINT in ``received`` (SIGINT even when the shell ignored it, as for
+    ``cmd &``); returns the previous handlers. The handler only appends: it takes no lock, so it
+    cannot deadlock with the code it interrupts. Only the main thread may set handlers."""
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+    return {sig: signal.signal(sig, lambda signum, frame: received.append(signum)) for sig in STOP_SIGNALS}
+
+
 def run(args: argparse.Namespace) -> int:
     from vcskill.bridge.server import SimServer
 
@@ -66,22 +91,31 @@ def run(args: argparse.Namespace) -> int:
     try:
         server = SimServer(
             host=args.host, port=args.port, token=token, timeout=args.timeout, idle_timeout=args.idle_timeout,
-            max_message_bytes=args.max_message_bytes, task=load_task(args.task), on_overload=args.on_overload,
+            handshake_timeout=args.handshake_timeout, max_message_bytes=args.max_message_bytes,
+            max_connections=args.max_connections, task=load_task(args.task), on_overload=args.on_overload,
         )
-    except ValueError as exc:  # refused options (a non-loopback bind without a token, a bad task)
+    except ValueError as exc:  # refused options (a non-loopback bind without a strong token, a bad task)
         raise UsageError(str(exc)) from None
+    received: list[int] = []
+    previous = _catch_stop_signals(received)
     try:
-        server.start()
-    except OSError as exc:
-        print(f"vcskill serve-sim: error: cannot listen on {args.host}:{args.port}: {exc.strerror or exc}",
-              file=sys.stderr)
-        server.shutdown()
-        return 1
-    print(f"vcskill serve-sim: serving the simulated robot on {server.url} "
-          f"(watchdog {args.timeout:g} s{', token required' if token else ''}); Ctrl-C to stop", flush=True)
-    try:
-        server.serve_forever()
-    except KeyboardInterrupt:
-        server.shutdown()
-        print("vcskill serve-sim: stopped", file=sys.stderr)
+        try:
+            server.start()
+        except OSError as exc:
+            print(f"vcskill serve-sim: error: cannot listen on {args.host}:{args.port}: {exc.strerror or exc}",
+                  file=sys.stderr)
+            return 1
+        print(f"vcskill serve-sim: serving the simulated robot on {server.url} "
+              f"(watchdog {args.timeout:g} s{', token required' if token else ''}); Ctrl-C or SIGTERM to stop",
+              flush=True)
+        while not received:
+            time.sleep(_POLL_S)
+        why = signal.Signals(received[0]).name
+    except KeyboardInterrupt:  # no handlers outside the main thread
+        why = "SIGINT"
+    finally:
+        server.shutdown()  # idempotent: holds the robot, tells the learner shutting_down, closes
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    print(f"vcskill serve-sim: stopped by {why}; the robot holds (x_d <- x)", file=sys.stderr)
     return 0
