@@ -5,13 +5,14 @@ from __future__ import annotations
 
 import argparse
 import logging
+import socket
 import threading
 import time
 
 import numpy as np
 import pytest
-from test_bridge import TOKEN, Raw, wait_until
 
+from test_bridge import TOKEN, Raw, wait_until
 from vcskill.bridge import commands
 from vcskill.bridge.client import RemotePegInHoleEnv
 from vcskill.bridge.server import SimServer
@@ -165,8 +166,6 @@ def test_a_session_sent_when_the_slot_is_free_gets_a_new_session():
 
 
 def test_half_close_gets_every_reply_and_a_last_line_without_newline_is_dropped():
-    import socket
-
     with SimServer(port=0) as server:
         raw = Raw(server.address)
         raw.send(b'{"type":"hello","version":1,"id":1}\n{"type":"ping","id":2}\n{"type":"ping","id":3}')

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import pytest
-from test_bridge import Raw
 
+from test_bridge import Raw
 from vcskill.bridge.protocol import ProtocolError, decode
 from vcskill.bridge.server import SimServer
 

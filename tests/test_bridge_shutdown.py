@@ -10,8 +10,8 @@ import sys
 
 import numpy as np
 import pytest
-from test_bridge import Raw, _reference_equals_pose, wait_until
 
+from test_bridge import Raw, _reference_equals_pose, wait_until
 from vcskill.bridge.server import SimServer
 
 PUSH = {"type": "step", "action": [0.0, -1e-3, 0.0, 1000.0, 2000.0, 5.0]}

@@ -503,6 +503,8 @@ class SimServer:
             self._slot_freed.wait_for(lambda: self._learner is None or self._stop.is_set(), BUSY_GRACE_S)
         if self._stop.is_set():
             raise ProtocolError("shutting_down", "the server is stopping")
+        if conn.kick is not None:  # evicted while it waited
+            raise ProtocolError(*conn.kick)
         if self._learner is not None:
             if not resumes:
                 raise ProtocolError("busy", f"another learner ({self._learner.peer}) is driving the robot")
