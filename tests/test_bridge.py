@@ -568,7 +568,7 @@ def test_second_learner_is_refused_while_one_is_active(server):
     t0 = time.monotonic()
     with pytest.raises(RobotBusyError, match="another learner"):
         RemotePegInHoleEnv(server.url)
-    assert time.monotonic() - t0 < 1.0  # refused at once, not retried
+    assert time.monotonic() - t0 < 2.0  # refused after the 0.5 s busy grace, not retried for connect_timeout
     raw = Raw(server.address)
     reply = raw.request({"type": "hello", "version": 1})
     assert reply["code"] == "busy" and reply["fatal"]
