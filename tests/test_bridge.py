@@ -20,7 +20,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import vcskill  # noqa: F401  (registers the env)
-from vcskill.bridge import commands
+from vcskill.cli import serve_sim as commands
 from vcskill.bridge.client import RemotePegInHoleEnv
 from vcskill.bridge.protocol import (
     ERRORS,

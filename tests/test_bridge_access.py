@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from test_bridge import TOKEN, Raw, wait_until
-from vcskill.bridge import commands
+from vcskill.cli import serve_sim as commands
 from vcskill.bridge.client import RemotePegInHoleEnv
 from vcskill.bridge.server import SimServer
 

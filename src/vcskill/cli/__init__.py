@@ -10,8 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from vcskill.bridge import commands as serve_sim
-from vcskill.cli import evaluate, render, reproduce, train
+from vcskill.cli import evaluate, render, reproduce, serve_sim, train
 from vcskill.errors import UsageError  # re-exported: subcommands raise it for bad input
 
 # subcommand -> (module, help line)
