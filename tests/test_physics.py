@@ -140,3 +140,18 @@ def test_refinement_leaves_steps_that_settle_in_time_unchanged():
             trace.append(info["pose"])
         poses.append(np.array(trace))
     assert np.array_equal(poses[0], poses[1])
+
+
+@pytest.mark.parametrize("angle", [-6.0, 6.0])
+def test_reference_on_the_axis_start_rotates_the_peg_upright(angle):
+    """start_reference='axis' (the paper's "initial angle error e_w" read literally): the first
+    observation shows e_w = −tilt, and a soft constant push rotates the peg onto the axis in free
+    space and inserts, where from the 'pose' start it bridges the mouth (acos(d/D) = 3.4°)."""
+    import math
+
+    task = TaskConfig(start_reference="axis")
+    env = PegInHoleEnv(task, normalized=False)
+    obs, _ = env.reset(seed=0, options={"angle_deg": angle, "offset_mm": 0.2})
+    assert obs[2] == pytest.approx(-math.radians(angle), abs=1e-12)
+    assert rollout(PegInHoleEnv(task), PurePushController(task), Start(angle, 0.2)).success
+    assert not rollout(PegInHoleEnv(), PurePushController(TaskConfig()), Start(angle, 0.2)).success

@@ -191,6 +191,8 @@ class PegInHoleEnv(gym.Env):
         # so the tip is at q + (c sin w, c (1 − cos w))
         c = t.compliance_center_mm * 1e-3
         self.robot.place(np.array([-c * math.sin(w), tip_y - c * (1 - math.cos(w)), w]), 0.5 * t.stiffness_limit)
+        if t.start_reference == "axis":
+            self.robot.set_reference(np.array([self.robot.reference[0], self.robot.reference[1], 0.0]))
         self._recoveries_in_a_row = 0
         return {"start": "fresh", "angle_deg": angle_deg, "offset_mm": offset_mm}
 

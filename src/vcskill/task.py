@@ -99,6 +99,10 @@ class TaskConfig:
     """Unobserved lateral hole offset ~ U(-r, r): the robot's position error (§IV.A)."""
     start_gap_mm: float = 0.3
     """Height of the peg's lowest point above the mouth at reset."""
+    start_reference: str = "pose"
+    """Where the reference starts at a fresh start: 'pose' (on the tilted pose, zero force: our
+    reading) or 'axis' (upright on the hole's axis, so e_w = −tilt in the first observation: the
+    reading the paper's symbol "initial angle error e_w" suggests; docs/task.md)."""
     force_noise_N: float = 0.0
     """Standard deviation of Gaussian noise on the sensed force (torque noise scales by
     torque_limit/force_limit)."""
@@ -149,6 +153,8 @@ class TaskConfig:
             raise ConfigError("reward_weights", "must be three non-negative numbers")
         if len(self.eta) != 3 or any(not 0 <= x <= 1 for x in self.eta):
             raise ConfigError("eta", "must be three probabilities in [0, 1]")
+        if self.start_reference not in ("pose", "axis"):
+            raise ConfigError("start_reference", f"must be 'pose' or 'axis', got {self.start_reference!r}")
         if self.workspace_angle_deg >= 90:
             raise ConfigError("workspace_angle_deg", "must be below 90°")
 

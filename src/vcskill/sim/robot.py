@@ -95,6 +95,13 @@ class StiffnessRobot:
         self._set_stiffness(np.asarray(stiffness, dtype=float))
         mujoco.mj_forward(self.model, self.data)
 
+    def set_reference(self, reference: np.ndarray) -> None:
+        """Move x_d to ``reference`` without simulating (the peg stays; the spring now pulls)."""
+        self.reference = np.array(reference, dtype=float)
+        self.data.ctrl[:3] = self.reference
+        self.data.act[:3] = self.reference
+        mujoco.mj_forward(self.model, self.data)
+
     def hold(self) -> None:
         """x_d ← x: the reference jumps to the pose (what a watchdog does); the force drops to 0."""
         self.reference = self.pose
