@@ -17,6 +17,8 @@ $(STAMP): pyproject.toml constraints.txt
 demo: $(STAMP)
 	rm -rf runs/demo
 	$(VENV)/bin/vcskill train --method mge --episodes 110 --seed 0 --eval-every 5 --out runs/demo
+	@echo "deterministic success inside the training range (±3°), both signs of tilt:"
+	$(VENV)/bin/vcskill evaluate runs/demo --angles 0:3 --trials 5
 
 test: $(STAMP)
 	$(PY) -m pytest
