@@ -4,6 +4,7 @@ KLMF, the NIW "Average" and the fixed weighted average. Subclasses say how the t
 from __future__ import annotations
 
 from vcskill.models.base import LocalModel
+from vcskill.models.eta import OnlineEtaPrior
 from vcskill.models.linear import DEFAULT_VAR, LinearGaussianFit, check_count
 from vcskill.models.prior import SpringPrior
 from vcskill.task import TaskConfig
@@ -11,11 +12,19 @@ from vcskill.task import TaskConfig
 
 class PriorAndFit(LocalModel):
     """Holds ``prior`` (SpringPrior) and ``linear`` (LinearGaussianFit over the same n transitions);
-    both are fed every transition and emptied together. Fusion starts at ``min_samples``."""
+    both are fed every transition and emptied together. Fusion starts at ``min_samples``.
+    ``eta_online``: the prior is :class:`~vcskill.models.eta.OnlineEtaPrior` (η estimated from
+    R_fitting, η0 = ``eta``, κ = ``eta_strength``) instead of the constant-η eq. (13)."""
 
     def __init__(self, task: TaskConfig, n: int, eta, ridge: float, noise_floor: float, p_floor: float,
-                 default_var: float = DEFAULT_VAR, min_samples: int | None = None) -> None:
-        self.prior = SpringPrior(task, eta=eta, n=n, default_var=default_var, p_floor=p_floor)
+                 default_var: float = DEFAULT_VAR, min_samples: int | None = None,
+                 eta_online: bool = False, eta_strength: float = 1.0) -> None:
+        if eta_online:
+            self.prior = OnlineEtaPrior(task, eta=eta, n=n, default_var=default_var, p_floor=p_floor,
+                                        strength=eta_strength)
+        else:
+            self.prior = SpringPrior(task, eta=eta, n=n, default_var=default_var, p_floor=p_floor)
+        self.eta_online = bool(eta_online)
         self.linear = LinearGaussianFit(n=n, ridge=ridge, noise_floor=noise_floor, fallback_var=default_var)
         self.n = self.linear.n
         self.min_samples = self.n if min_samples is None else check_count(min_samples, "min_samples")
