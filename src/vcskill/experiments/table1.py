@@ -21,7 +21,14 @@ import numpy as np
 from vcskill.env import PegInHoleEnv
 from vcskill.experiments.baselines import PurePushController, RecoveryHeuristic
 from vcskill.files import atomic_write_text, atomic_write_with
-from vcskill.models import KalmanLocalModel, LinearGaussianFit, NIWLocalModel, SpringPrior, WeightedAverageModel
+from vcskill.models import (
+    KalmanLocalModel,
+    LinearGaussianFit,
+    NIWLocalModel,
+    OnlineEtaPrior,
+    SpringPrior,
+    WeightedAverageModel,
+)
 from vcskill.rollout import Step, rollout
 from vcskill.task import TaskConfig
 
@@ -59,6 +66,9 @@ def model_factories(task: TaskConfig, n: int = 5, eta=None) -> dict[str, Callabl
         "KLMF, R of (12)": lambda: KalmanLocalModel(task, n=n, eta=eta, r_mode="conditional"),
         # the variant the exploration planner uses: the fit corrects the prior (docs/models.md)
         "KLMF, residual fit": lambda: KalmanLocalModel(task, n=n, eta=eta, residual_fit=True),
+        # η of the prior (13) estimated online from R_fitting (vcskill.models.eta), η0 = eta
+        "Prior, η online": lambda: OnlineEtaPrior(task, eta=eta, n=n),
+        "KLMF, η online": lambda: KalmanLocalModel(task, n=n, eta=eta, eta_online=True),
     }
 
 
@@ -269,8 +279,8 @@ def run_table1(
         markdown_table(rows, "All tuples"),
         markdown_table(rows_full, f"Tuples with a full fitting buffer (step ≥ n = 5 in its episode; {full.sum()})"),
         "Winning rate: among the four paper models (ties split the credit). The rows below them are extra: "
-        "a plain 50/50 average, KLMF with eq. (14)'s propagated P or eq. (12)'s R, and KLMF fitted to the "
-        "prior's residual (docs/models.md).\n",
+        "a plain 50/50 average, KLMF with eq. (14)'s propagated P or eq. (12)'s R, KLMF fitted to the "
+        "prior's residual, and the prior / KLMF with η estimated online from R_fitting (docs/models.md).\n",
         component_markdown(residuals, names),
         controller_markdown(errors, names, episodes),
     ]
