@@ -81,6 +81,10 @@ class TrainConfig:
     """'exploration': the planner of ``vcskill.planning.exploration_mpc`` (stiffness floor, trust
     region, eq. (6) energy term; docs/planning.md); 'paper': the bare cost −r of eq. (10, 11) with
     the stiffness floor ``mpc_min_stiffness`` (0 = the paper's box)."""
+    model_eta_online: bool = False
+    """MGE's exploration KLMF estimates the clamping probabilities η of the prior (13) online from
+    R_fitting (``vcskill.models.eta``: realized/commanded motion per DOF, shrunk toward the constant
+    η, reset with R_fitting each episode); False = the constant η (the paper's)."""
     mpc_min_stiffness: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """With mpc_settings = 'paper': lower bound (k_x [N/m], k_y [N/m], k_w [N·m/rad]) of the MPC's
     stiffness (paper: none, i.e. 0). On the clamped-spring prior (13) the predicted motion does not
@@ -164,6 +168,8 @@ class TrainConfig:
             raise ConfigError("on_overload", f"must be one of {ON_OVERLOAD}, got {self.on_overload!r}")
         if not isinstance(self.task, TaskConfig):
             raise ConfigError("task", f"must be a TaskConfig, got {type(self.task).__name__}")
+        if not isinstance(self.model_eta_online, bool):
+            raise ConfigError("model_eta_online", f"must be true or false, got {self.model_eta_online!r}")
         if not isinstance(self.tensorboard, bool):
             raise ConfigError("tensorboard", f"must be true or false, got {self.tensorboard!r}")
 

@@ -37,9 +37,10 @@ EXPLORATION_ETA = (0.99, 0.5, 0.99)
 """Clamping probabilities η of the planning prior (13): the peg slides along y inside the hole, so η_y < 1."""
 
 
-def exploration_model(task: TaskConfig, n: int = 5) -> LocalModel:
-    """KLMF as the exploration planner uses it: η of EXPLORATION_ETA, the fit on the prior's residual."""
-    return KalmanLocalModel(task, n=n, eta=np.asarray(EXPLORATION_ETA, dtype=float), residual_fit=True)
+def exploration_model(task: TaskConfig, n: int = 5, eta_online: bool = False) -> LocalModel:
+    """KLMF as the exploration planner uses it: η of EXPLORATION_ETA (η0 if eta_online), fit on the prior's residual."""
+    eta = np.asarray(EXPLORATION_ETA, dtype=float)
+    return KalmanLocalModel(task, n=n, eta=eta, residual_fit=True, eta_online=eta_online)
 
 
 def exploration_mpc(task: TaskConfig, model: LocalModel | None = None, horizon: int = 1, **options) -> MPCPolicy:
@@ -66,14 +67,14 @@ class ModelGuidedExploration:
     name = "mge"
 
     def __init__(self, task: TaskConfig, episodes: int = 10, model_n: int = 5, horizon: int = 1,
-                 min_stiffness=(0.0, 0.0, 0.0), settings: str = "exploration"):
+                 min_stiffness=(0.0, 0.0, 0.0), settings: str = "exploration", eta_online: bool = False):
         if settings not in MPC_SETTINGS:
             raise ValueError(f"settings: must be one of {MPC_SETTINGS}, got {settings!r}")
         self.task = task
         self.settings = settings
         self.episodes = int(episodes)
         if settings == "exploration":
-            self.model = exploration_model(task, model_n)
+            self.model = exploration_model(task, model_n, eta_online)
         else:
             self.model = KalmanLocalModel(task, n=model_n)
         self.horizon = int(horizon)
