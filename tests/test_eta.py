@@ -105,3 +105,18 @@ def test_klmf_with_online_eta_beats_constant_eta_on_unclamped_data():
             model.update(s, a, s_next)
     assert np.mean(errors["online"][5:]) < 0.5 * np.mean(errors["constant"][5:])
     assert online.eta_online and not constant.eta_online
+
+
+def test_train_config_option_and_exploration_model():
+    from vcskill.agents.config import TrainConfig
+    from vcskill.agents.mge import EXPLORATION_ETA, exploration_model
+    from vcskill.task import ConfigError
+
+    config = TrainConfig(model_eta_online=True)
+    assert TrainConfig.from_toml(config.to_toml()) == config and not TrainConfig().model_eta_online
+    with pytest.raises(ConfigError, match="model_eta_online"):
+        TrainConfig(model_eta_online="yes")
+    model = exploration_model(TASK, eta_online=True)
+    assert isinstance(model.prior, OnlineEtaPrior) and model.residual_fit
+    np.testing.assert_array_equal(model.prior.estimator.eta0, EXPLORATION_ETA)
+    assert not isinstance(exploration_model(TASK).prior, OnlineEtaPrior)

@@ -1,6 +1,6 @@
 """Reproduce the paper's experiments; CSV, Markdown and PNG files with the paper's numbers beside ours.
 
-  vcskill reproduce table1 [--tuples 1000] [--seed S] [--out DIR]
+  vcskill reproduce table1 [--tuples 1000] [--seed S] [--out DIR] [--training-data]
       one-step prediction accuracy of Prior, Linear, Average (NIW) and KLMF (Table I), and an
       ablation over n and η on a separate tuning seed.
   vcskill reproduce {fig4,table2,fig5,all} [--runs 10] [--episodes 110] [--methods ddpg,imr,mge,td3,sac]
@@ -36,6 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tuples", type=int, default=1000, help="table1: (s, a, s') tuples (default 1000)")
     parser.add_argument("--seed", type=int, default=0, help="table1: evaluation seed (the ablation uses seed + 1000)")
     parser.add_argument("--no-ablation", action="store_true", help="table1: skip the n × η ablation")
+    parser.add_argument("--training-data", action="store_true",
+                        help="table1: also Table I on the stored transitions of an MGE and a DDPG run "
+                             "(110 episodes, training seed --seed; runs cached in OUT/table1_runs)")
     parser.add_argument("--runs", type=int, default=10, help="independent training runs per method (default 10)")
     parser.add_argument("--episodes", type=int, default=110, help="training episodes per run (default 110)")
     parser.add_argument("--methods", default=",".join(DEFAULT_METHODS),
@@ -103,6 +106,16 @@ def run(args: argparse.Namespace) -> int:
             print(f"{row['model']:<20} winning rate {wr}  mean error {row['mean_error']:.4f}  "
                   f"std {row['error_std']:.4f}")
         print(f"wrote {args.out}/table1.{{csv,md}}, table1_errors.png, table1_ablation.csv")
+        if args.training_data:
+            from vcskill.experiments.table1_training import format_rows, run_table1_training, target_line
+
+            t0 = time.perf_counter()
+            trained = run_table1_training(args.out, seed=args.seed, cache=args.out / "table1_runs")
+            timing["table1_training_s"] = time.perf_counter() - t0
+            print(f"Table I on training data ({trained['n_tuples']} tuples, {trained['episodes']} episodes):")
+            print(format_rows(trained["rows"]))
+            print(target_line(trained["rows"]))
+            print(f"wrote {args.out}/table1_training.{{csv,md}}, table1_training_errors.npz")
     if args.target != "table1":
         timing.update(_learning(args, methods, angles))
     timing["total_s"] = time.perf_counter() - started
