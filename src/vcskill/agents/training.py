@@ -130,7 +130,7 @@ def make_exploration(config: TrainConfig, rng: np.random.Generator) -> Explorati
     if config.mechanism == "mge":
         return ModelGuidedExploration(config.task, episodes=config.mge_episodes, model_n=config.model_n,
                                       horizon=config.mpc_horizon, min_stiffness=config.mpc_min_stiffness,
-                                      settings=config.mpc_settings)
+                                      settings=config.mpc_settings, eta_online=config.model_eta_online)
     if config.mechanism == "imr":
         return ImaginationExploration(ImaginationRollouts(
             config.task, length=config.imr_rollout_length, rollouts_per_step=config.imr_rollouts_per_step,

@@ -35,23 +35,6 @@ VARIANTS = {"mge-warm": ("mge", {"mge_warmup_steps": 3000}), "imr-x": ("imr", {"
             "mge-eta": ("mge", {"model_eta_online": True})}
 
 
-def _apply_model_eta_online(trainer) -> None:
-    """Honour ``model_eta_online`` on a fresh MGE trainer: its exploration KLMF estimates η online.
-
-    Bridge until ``training.make_exploration`` passes ``eta_online=config.model_eta_online`` to
-    ModelGuidedExploration (then this finds the model already online and does nothing). The model is
-    new (nothing fed yet), so swapping it before the first episode is the same as building it so.
-    """
-    from vcskill.agents.mge import ModelGuidedExploration, exploration_model
-
-    mechanism = trainer.exploration
-    if (not trainer.config.model_eta_online or not isinstance(mechanism, ModelGuidedExploration)
-            or mechanism.settings != "exploration" or getattr(mechanism.model, "eta_online", False)):
-        return
-    mechanism.model = exploration_model(trainer.config.task, trainer.config.model_n, eta_online=True)
-    mechanism.mpc = mechanism._planner()
-
-
 def _trainer(params: dict, run_dir: Path):
     from vcskill.agents import checkpoint as ckpt
     from vcskill.agents.config import TrainConfig
@@ -78,7 +61,6 @@ def _trainer(params: dict, run_dir: Path):
         shutil.rmtree(run_dir)  # a different run's leftovers, or nothing to resume from
     run_dir.mkdir(parents=True)
     trainer = Trainer.fresh(config, run_dir)
-    _apply_model_eta_online(trainer)
     atomic_write_text(run_dir / ckpt.CONFIG_FILE, config.to_toml())
     return trainer
 
