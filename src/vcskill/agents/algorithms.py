@@ -15,6 +15,7 @@ from stable_baselines3 import DDPG, SAC, TD3
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.utils import update_learning_rate
 
+from vcskill.agents.cloning import BehaviourCloningMixin
 from vcskill.agents.config import TrainConfig
 from vcskill.agents.replay import MixedReplayBuffer
 
@@ -58,11 +59,11 @@ class SplitLearningRate:
             update_learning_rate(optimizer, self._rate_for(optimizer))
 
 
-class PaperDDPG(SplitLearningRate, DDPG):
+class PaperDDPG(SplitLearningRate, BehaviourCloningMixin, DDPG):
     """DDPG (Lillicrap et al.) as SB3 builds it: TD3 with one critic, no target smoothing, no delay."""
 
 
-class SplitTD3(SplitLearningRate, TD3):
+class SplitTD3(SplitLearningRate, BehaviourCloningMixin, TD3):
     """SB3 TD3 (twin critics, delayed actor, target smoothing) with split learning rates."""
 
 
@@ -103,7 +104,14 @@ def make_algorithm(config: TrainConfig, observation_space, action_space, logger:
     )
     if config.algorithm == "sac":
         kwargs["target_entropy"] = -float(np.prod(action_space.shape))  # SB3's "auto", which reads self.env
-    model = cls("MlpPolicy", None, _init_setup_model=False, **kwargs)
+    policy = "MlpPolicy"
+    if config.symmetric_actor:
+        from vcskill.agents.symmetry import SymmetricTD3Policy
+
+        policy = SymmetricTD3Policy
+    model = cls(policy, None, _init_setup_model=False, **kwargs)
+    if config.algorithm != "sac":
+        model.bc_weight = float(config.bc_weight)  # the demo buffer is attached by the training loop
     model.observation_space = observation_space
     model.action_space = action_space
     model.n_envs = 1

@@ -67,6 +67,20 @@ class TrainConfig:
     noise_sigma: float = 0.2
     """Std of the Gaussian exploration noise on the normalized action (10 % of the range [−1, 1])."""
 
+    # --- learning from the MPC's data, symmetry (issue 11; vcskill.agents.cloning, .symmetry) ---
+    actor_noise_sigma: float = 0.2
+    """Std of the Gaussian noise on the actor's own actions (DDPG/TD3; paper: = noise_sigma, 0.2);
+    noise_sigma stays the std on the MPC's actions."""
+    bc_weight: float = 0.0
+    """Weight of the behaviour-cloning term on the demo buffer in the actor loss, beside the
+    Q term normalized by mean|Q| (TD3+BC's 1/α; 0 = off, the paper's DDPG). DDPG/TD3 only."""
+    bc_self_imitation: bool = False
+    """Add the stored transitions of the actor's own successful training episodes to the demo buffer."""
+    demo_buffer_size: int = 20000
+    """Capacity of the FIFO demo buffer (MPC transitions, and own successes with bc_self_imitation)."""
+    symmetric_actor: bool = False
+    """Mirror-equivariant actor ½(μ(s) + M μ(M s)) (x → −x, w → −w; DDPG/TD3 only)."""
+
     # --- MGE (Algorithm 1) ---
     mge_episodes: int = 10
     """I: the first I episodes act with the MPC on KLMF (+ the same noise)."""
@@ -134,9 +148,17 @@ class TrainConfig:
             _number(self, name, low=0.0, low_open=True, high=1.0)
         _number(self, "gamma", low=0.0, high=1.0)
         _number(self, "noise_sigma", low=0.0)
+        _number(self, "actor_noise_sigma", low=0.0)
+        _number(self, "bc_weight", low=0.0)
+        for name in ("bc_self_imitation", "symmetric_actor"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(name, f"must be true or false, got {getattr(self, name)!r}")
+        if self.algorithm == "sac" and (self.bc_weight > 0 or self.symmetric_actor):
+            raise ConfigError("bc_weight" if self.bc_weight > 0 else "symmetric_actor",
+                              "is implemented for DDPG/TD3 only (set 0 / false for SAC)")
         _number(self, "imr_ratio", low=0.0, high=1.0, high_open=True)
         for name in ("buffer_size", "batch_size", "gradient_steps", "train_starts", "model_n", "mpc_horizon",
-                     "imr_rollout_length", "imr_buffer_size", "imr_start_window", "eval_starts", "checkpoint_every"):
+                     "imr_rollout_length", "imr_buffer_size", "demo_buffer_size", "imr_start_window", "eval_starts", "checkpoint_every"):
             _integer(self, name, 1)
         for name in ("mge_episodes", "mge_warmup_steps", "imr_rollouts_per_step", "eval_every"):
             _integer(self, name, 0)

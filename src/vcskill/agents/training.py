@@ -33,6 +33,7 @@ import torch as th
 
 from vcskill.agents import checkpoint as ckpt
 from vcskill.agents.algorithms import load_algorithm, make_algorithm, policy_actions
+from vcskill.agents.cloning import DemoBuffer
 from vcskill.agents.config import TrainConfig
 from vcskill.agents.evaluation import evaluate_starts, fixed_starts
 from vcskill.agents.imr import ImaginationRollouts
@@ -119,6 +120,10 @@ class Trainer:
         self._eval_env: PegInHoleEnv | None = None
         self._eval_starts = fixed_starts(config.task, config.eval_starts)
         self.model.vcskill_config = config.to_dict()
+        # HOOK (issue 11) — demo buffer for the BC term: lives in the loop's state, shared with the learner
+        self.demos: DemoBuffer | None = state.get("demos")
+        if self.demos is not None:
+            self.model.demo_buffer = self.demos
 
     # --- construction ---------------------------------------------------------------------
     @classmethod
@@ -130,7 +135,7 @@ class Trainer:
             env = PegInHoleEnv(config.task, on_overload=config.on_overload)
         model = make_algorithm(config, env.observation_space, env.action_space,
                                _make_logger(out_dir, config.tensorboard))  # seeds numpy, random, torch
-        seeds = np.random.SeedSequence(config.seed).spawn(2)
+        seeds = np.random.SeedSequence(config.seed).spawn(3)  # children 0, 1 as with spawn(2)
         explorer = imagination = None
         if config.mechanism == "mge":
             explorer = ModelGuidedExploration(config.task, episodes=config.mge_episodes, model_n=config.model_n,
@@ -144,6 +149,9 @@ class Trainer:
             )
         state = dict(env=env, explorer=explorer, imagination=imagination, noise_rng=np.random.default_rng(seeds[0]),
                      records=[], next_episode=0, total_steps=0)
+        if config.bc_weight > 0 and config.algorithm != "sac":  # HOOK (issue 11): the BC demo buffer
+            state["demos"] = DemoBuffer(config.demo_buffer_size, env.observation_space.shape[0],
+                                        env.action_space.shape[0], np.random.default_rng(seeds[2]))
         return cls(config, out_dir, model, state)
 
     @classmethod
@@ -163,8 +171,8 @@ class Trainer:
         return trainer
 
     # --- acting -----------------------------------------------------------------------------
-    def _noisy(self, action: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        sigma = self.config.noise_sigma
+    def _noisy(self, action: np.ndarray, rng: np.random.Generator, sigma: float | None = None) -> np.ndarray:
+        sigma = self.config.noise_sigma if sigma is None else sigma
         if sigma > 0:
             action = action + rng.normal(0.0, sigma, size=action.shape)
         return np.clip(action, -1.0, 1.0)
@@ -172,7 +180,8 @@ class Trainer:
     def _policy_explore(self, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """The learner's exploration action: μ(s) + noise (DDPG, TD3), or a SAC sample."""
         action = policy_actions(self.model, np.asarray(obs, dtype=np.float32)[None], deterministic=False)[0]
-        return action if self.config.algorithm == "sac" else self._noisy(action, rng)
+        # HOOK (issue 11): the actor's own actions get actor_noise_sigma (the MPC's keep noise_sigma)
+        return action if self.config.algorithm == "sac" else self._noisy(action, rng, self.config.actor_noise_sigma)
 
     def deterministic_policy(self, obs: np.ndarray) -> np.ndarray:
         """The noise-free policy (SAC: its mean action)."""
@@ -203,6 +212,7 @@ class Trainer:
             # the actor takes over: warm start it on the MPC's experience first
             model.train(gradient_steps=config.mge_warmup_steps, batch_size=config.batch_size)
         counts = dict(mpc=0, actor=0, stored=0, skipped=0, synthetic=0, overloads=0)
+        own_steps = []  # HOOK (issue 11): this episode's stored actor (obs, action), for self-imitation
         total, length = 0.0, 0
         while True:
             action, source = self._select(obs, episode)
@@ -220,6 +230,11 @@ class Trainer:
                 buffer.add(obs[None], next_obs[None], action[None], np.array([reward], dtype=np.float32),
                            np.array([terminated]), [{"TimeLimit.truncated": False}])
                 counts["stored"] += 1
+                # HOOK (issue 11): a stored MPC step is a demonstration (LPPR / sim-error steps never get here)
+                if self.demos is not None and source == "mpc":
+                    self.demos.add(obs, action, "mpc")
+                elif self.demos is not None and config.bc_self_imitation:
+                    own_steps.append((obs, action))
                 if feed_explorer:
                     self.explorer.observe(obs, action, next_obs)
                 if self.imagination is not None:
@@ -234,6 +249,9 @@ class Trainer:
             if terminated or truncated:
                 break
         model._episode_num += 1
+        if own_steps and info["success"]:  # HOOK (issue 11): self-imitation of the actor's own successes
+            for step_obs, step_action in own_steps:
+                self.demos.add(step_obs, step_action, "self")
         record = EpisodeRecord(
             episode=episode + 1, episode_return=float(total), length=length, success=bool(info["success"]),
             overloads=counts["overloads"], lppr_events=lppr_events,
@@ -277,7 +295,7 @@ class Trainer:
         return dict(version=1, config=self.config.to_dict(), env=self.env, explorer=self.explorer,
                     imagination=self.imagination, noise_rng=self.noise_rng, records=self.records,
                     next_episode=self.next_episode, total_steps=self.total_steps, wall_time_s=self.wall_time_s,
-                    eval_time_s=self.eval_time_s)
+                    eval_time_s=self.eval_time_s, demos=self.demos)
 
     def checkpoint(self) -> Path:
         return ckpt.save_checkpoint(self.out_dir, self.next_episode, self.model, self.state())

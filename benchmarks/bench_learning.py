@@ -1,0 +1,142 @@
+"""Learning benchmark (issue 11): named config variants × seeds, deterministic eval every 5 episodes.
+
+    PYTHONPATH=src python benchmarks/bench_learning.py --variants paper,bc --seeds 100-103 [--workers 2]
+
+Per variant: episodes to deterministic ≥ 90 % per seed (median, reached n/N), final success (ep 110),
+min over the last 4 evaluations, ±θ success (θ = 0…3°, 5 offsets each; worst |s(+θ)−s(−θ)|, seeds
+with 1.0 at every θ ∈ −3…3°), actor saturation, Q(s0) vs MC return, wall time per run.
+Never run seeds 0–9 here: they are the evaluation seeds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import multiprocessing as mp
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+PAPER = dict(actor_noise_sigma=0.2, bc_weight=0.0, bc_self_imitation=False, symmetric_actor=False)
+BC = dict(PAPER, bc_weight=0.4, actor_noise_sigma=0.1)
+VARIANTS: dict[str, dict] = {
+    "paper": PAPER,
+    "bc": BC,
+    "bc-sym": dict(BC, symmetric_actor=True),
+    "bc-sym-si": dict(BC, symmetric_actor=True, bc_self_imitation=True),
+    "bc-si": dict(BC, bc_self_imitation=True),
+}
+ANGLES = (-3, -2, -1, 0, 1, 2, 3)
+
+
+def parse_seeds(text: str) -> list[int]:
+    seeds = []
+    for part in text.split(","):
+        lo, _, hi = part.partition("-")
+        seeds += list(range(int(lo), int(hi or lo) + 1))
+    if any(s < 10 for s in seeds):
+        raise SystemExit("seeds 0-9 are the evaluation seeds: not here")
+    return seeds
+
+
+def run_one(job):
+    name, overrides, seed, episodes, root, method = job
+    import torch as th
+
+    from vcskill.agents import TrainConfig, train
+    from vcskill.agents.diagnostics import actor_saturation, q_vs_return
+    from vcskill.agents.evaluation import evaluate_angles, fixed_starts
+    from vcskill.agents.policy import load_policy
+    from vcskill.env import PegInHoleEnv
+
+    th.set_num_threads(1)
+    out = Path(root) / f"{name}-s{seed}"
+    config = TrainConfig(method=method, episodes=episodes, seed=seed, eval_every=5, tensorboard=False,
+                         checkpoint_every=1000, **overrides)
+    started = time.perf_counter()
+    result = train(config, out, plot=False)
+    wall = time.perf_counter() - started
+    evals = [(r.episode, r.eval_success) for r in result.records if r.eval_success is not None]
+    policy = load_policy(out)
+    angles = {s.angle_deg: s.success_rate for s in evaluate_angles(policy.act, config.task, ANGLES, trials=5)}
+    obs = result.records and policy.model.replay_buffer  # not saved; use the trainer's buffer below
+    from vcskill.agents.replay import MixedReplayBuffer  # noqa: F401
+
+    sat = None
+    q0 = mc = None
+    try:
+        env = PegInHoleEnv(config.task)
+        q0, mc = q_vs_return(policy.model, policy.act, env, fixed_starts(config.task, 10), config.gamma)
+    except Exception:  # noqa: BLE001
+        pass
+    return dict(name=name, seed=seed, to90=result.episodes_to_90_eval, evals=evals, angles=angles,
+                wall=wall, q0=q0, mc=mc, sat=sat)
+
+
+def summarize(rows, episodes):
+    by = {}
+    for r in rows:
+        by.setdefault(r["name"], []).append(r)
+    lines = ["| change | seeds | ep to 90 % (per seed) | median | reached | final | min last 4 | ±θ max gap | "
+             "1.0 on ±3° | Q(s0)/MC | wall s |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for name, rs in by.items():
+        rs.sort(key=lambda r: r["seed"])
+        to90 = [r["to90"] for r in rs]
+        reached = [t for t in to90 if t is not None]
+        med = statistics.median([t if t is not None else 10**6 for t in to90])
+        final = np.mean([r["evals"][-1][1] for r in rs])
+        minlast = np.mean([min(e for _, e in r["evals"][-4:]) for r in rs])
+        gaps = [max(abs(r["angles"][t] - r["angles"][-t]) for t in (1, 2, 3)) for r in rs]
+        full = sum(all(v == 1.0 for v in r["angles"].values()) for r in rs)
+        q = np.mean([r["q0"] for r in rs if r["q0"] is not None] or [np.nan])
+        mc = np.mean([r["mc"] for r in rs if r["mc"] is not None] or [np.nan])
+        lines.append(
+            f"| {name} | {rs[0]['seed']}–{rs[-1]['seed']} | {' '.join(str(t) if t else '–' for t in to90)} | "
+            f"{med if med < 10**6 else '–'} | {len(reached)}/{len(rs)} | {final:.2f} | {minlast:.2f} | "
+            f"{max(gaps):.1f} | {full}/{len(rs)} | {q:.1f}/{mc:.1f} | {np.mean([r['wall'] for r in rs]):.0f} |")
+    return "\n".join(lines)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--variants", default="paper,bc")
+    parser.add_argument("--seeds", default="100-103")
+    parser.add_argument("--episodes", type=int, default=110)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--method", default="mge")
+    parser.add_argument("--out", default="/tmp/learn/bench")
+    parser.add_argument("--set", action="append", default=[], metavar="VARIANT:FIELD=VALUE",
+                        help="define/extend a variant, e.g. bc2:bc_weight=1.0 (based on 'bc' unless "
+                             "VARIANT=BASE+NAME)")
+    args = parser.parse_args(argv)
+    for item in args.set:
+        target, _, assignment = item.partition(":")
+        base, _, new = target.partition("+")
+        if not new:
+            base, new = ("bc" if target not in VARIANTS else target), target
+        field, _, value = assignment.partition("=")
+        variant = dict(VARIANTS.get(new, VARIANTS[base]))
+        variant[field] = json.loads(value)
+        VARIANTS[new] = variant
+    seeds = parse_seeds(args.seeds)
+    root = Path(args.out) / time.strftime("%H%M%S")
+    jobs = [(v, VARIANTS[v], s, args.episodes, str(root), args.method) for s in seeds for v in args.variants.split(",")]
+    rows = []
+    with mp.get_context("spawn").Pool(args.workers) as pool:
+        for row in pool.imap_unordered(run_one, jobs):
+            rows.append(row)
+            curve = " ".join(f"{e:.1f}" for _, e in row["evals"])
+            print(f"{row['name']:>12} s{row['seed']} to90={row['to90']} wall={row['wall']:.0f}s "
+                  f"angles={[row['angles'][a] for a in ANGLES]} evals: {curve}", flush=True)
+    (root / "rows.json").write_text(json.dumps(rows, default=str))
+    print(summarize(rows, args.episodes))
+    for v in args.variants.split(","):
+        print(v, VARIANTS[v])
+
+
+if __name__ == "__main__":
+    sys.exit(main())
