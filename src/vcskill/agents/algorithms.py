@@ -102,6 +102,11 @@ def make_algorithm(config: TrainConfig, observation_space, action_space, logger:
         device="cpu",
         verbose=0,
     )
+    if config.n_step_returns > 1:
+        from vcskill.agents.nstep import NStepMixedReplayBuffer
+
+        kwargs["replay_buffer_class"] = NStepMixedReplayBuffer
+        kwargs["replay_buffer_kwargs"].update(n_steps=config.n_step_returns, gamma=config.gamma)
     if config.algorithm == "sac":
         kwargs["target_entropy"] = -float(np.prod(action_space.shape))  # SB3's "auto", which reads self.env
     policy = "MlpPolicy"

@@ -80,6 +80,8 @@ class TrainConfig:
     """Capacity of the FIFO demo buffer (MPC transitions, and own successes with bc_self_imitation)."""
     symmetric_actor: bool = False
     """Mirror-equivariant actor ½(μ(s) + M μ(M s)) (x → −x, w → −w; DDPG/TD3 only)."""
+    n_step_returns: int = 1
+    """n of the critic's n-step return targets (1 = the paper's one-step TD target; not with ImR)."""
 
     # --- MGE (Algorithm 1) ---
     mge_episodes: int = 10
@@ -153,12 +155,15 @@ class TrainConfig:
         for name in ("bc_self_imitation", "symmetric_actor"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(name, f"must be true or false, got {getattr(self, name)!r}")
+        if self.n_step_returns > 1 and self.mechanism == "imr":
+            raise ConfigError("n_step_returns", "n-step returns are not combined with ImR (use 1)")
         if self.algorithm == "sac" and (self.bc_weight > 0 or self.symmetric_actor):
             raise ConfigError("bc_weight" if self.bc_weight > 0 else "symmetric_actor",
                               "is implemented for DDPG/TD3 only (set 0 / false for SAC)")
         _number(self, "imr_ratio", low=0.0, high=1.0, high_open=True)
         for name in ("buffer_size", "batch_size", "gradient_steps", "train_starts", "model_n", "mpc_horizon",
-                     "imr_rollout_length", "imr_buffer_size", "demo_buffer_size", "imr_start_window", "eval_starts", "checkpoint_every"):
+                     "imr_rollout_length", "imr_buffer_size", "demo_buffer_size", "imr_start_window", "eval_starts", "checkpoint_every",
+                     "n_step_returns"):
             _integer(self, name, 1)
         for name in ("mge_episodes", "mge_warmup_steps", "imr_rollouts_per_step", "eval_every"):
             _integer(self, name, 0)

@@ -225,10 +225,14 @@ class Trainer:
             if info["lppr_active"] or info["sim_error"]:
                 # u = [a, ε] was not the learner's action (eq. 20): no R_DDPG, no R_fitting
                 counts["skipped"] += 1
+                if buffer.size():  # HOOK (issue 11): the stored sequence is broken here (n-step returns)
+                    buffer.timeouts[(buffer.pos - 1) % buffer.buffer_size] = True
                 lppr_events += int(info["lppr_active"])
             else:
+                # HOOK (issue 11): an episode end without termination is flagged a time-out, so n-step
+                # sequences stop there (one-step targets are unchanged: done is 0 on such a step)
                 buffer.add(obs[None], next_obs[None], action[None], np.array([reward], dtype=np.float32),
-                           np.array([terminated]), [{"TimeLimit.truncated": False}])
+                           np.array([terminated]), [{"TimeLimit.truncated": bool(truncated and not terminated)}])
                 counts["stored"] += 1
                 # HOOK (issue 11): a stored MPC step is a demonstration (LPPR / sim-error steps never get here)
                 if self.demos is not None and source == "mpc":
