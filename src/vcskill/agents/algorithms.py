@@ -110,7 +110,7 @@ def make_algorithm(config: TrainConfig, observation_space, action_space, logger:
     if config.algorithm == "sac":
         kwargs["target_entropy"] = -float(np.prod(action_space.shape))  # SB3's "auto", which reads self.env
     policy = "MlpPolicy"
-    if config.symmetric_actor:
+    if config.symmetric_actor and config.algorithm != "sac":
         from vcskill.agents.symmetry import SymmetricTD3Policy
 
         policy = SymmetricTD3Policy

@@ -38,6 +38,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--robot", metavar="tcp://HOST:PORT",
                         help="train on a robot behind the socket bridge (e.g. `vcskill serve-sim`), not in-process")
     parser.add_argument("--token", help="the robot's access token (default: $VCSKILL_ROBOT_TOKEN; never saved)")
+    parser.add_argument("--preset", choices=["default", "paper"],
+                        help="'default': the measured recipe (BC on the MPC's data + self-imitation, symmetric "
+                             "actor, actor noise 0.1; docs/agents.md); 'paper': the paper's literal Algorithm 1")
     parser.add_argument("--no-tensorboard", action="store_true", help="do not write TensorBoard events")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -50,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
 
         os.environ[TOKEN_ENV_VAR] = args.token  # read by the remote env, kept out of the run's config
     if args.resume:
-        given = [f"--{name.replace('_', '-')}" for name in ("method", "seed", "out", "config", "eval_every",
+        given = [f"--{name.replace('_', '-')}" for name in ("method", "seed", "out", "config", "preset", "eval_every",
                                                              "checkpoint_every", "mge_episodes", "robot")
                  if getattr(args, name) is not None] + (["--no-tensorboard"] if args.no_tensorboard else [])
         if given:
@@ -77,10 +80,10 @@ def _config_from(args):
     if args.no_tensorboard:
         overrides["tensorboard"] = False
     if args.config:
-        return load_config(args.config, **overrides)
+        return load_config(args.config, preset=args.preset, **overrides)
     if "method" not in overrides:
         raise UsageError("--method is required (or a --config file that sets method)")
-    return TrainConfig(**overrides)
+    return TrainConfig.from_preset(args.preset or "default", **overrides)
 
 
 def _guard(job, run_dir):

@@ -31,6 +31,15 @@ METHODS: dict[str, tuple[str, str | None]] = {
     "imr-sac": ("sac", "imr"),
 }
 ON_OVERLOAD = ("recover", "continue")
+
+#: preset name -> the TrainConfig fields it sets. 'paper': the literal settings of the paper's
+#: Algorithm 1 (docs/results.md Fig. 4); 'default': the dataclass defaults (issue 11's measured
+#: recipe). Fields not listed are the same in both.
+PRESETS: dict[str, dict] = {
+    "paper": dict(actor_noise_sigma=0.2, bc_weight=0.0, bc_self_imitation=False, symmetric_actor=False,
+                  n_step_returns=1),
+    "default": {},
+}
 MPC_SETTINGS = ("exploration", "paper")
 
 
@@ -73,13 +82,13 @@ class TrainConfig:
     noise_sigma stays the std on the MPC's actions."""
     bc_weight: float = 0.0
     """Weight of the behaviour-cloning term on the demo buffer in the actor loss, beside the
-    Q term normalized by mean|Q| (TD3+BC's 1/α; 0 = off, the paper's DDPG). DDPG/TD3 only."""
+    Q term normalized by mean|Q| (TD3+BC's 1/α; 0 = off, the paper's DDPG). DDPG/TD3 (SAC ignores it)."""
     bc_self_imitation: bool = False
     """Add the stored transitions of the actor's own successful training episodes to the demo buffer."""
     demo_buffer_size: int = 20000
     """Capacity of the FIFO demo buffer (MPC transitions, and own successes with bc_self_imitation)."""
     symmetric_actor: bool = False
-    """Mirror-equivariant actor ½(μ(s) + M μ(M s)) (x → −x, w → −w; DDPG/TD3 only)."""
+    """Mirror-equivariant actor ½(μ(s) + M μ(M s)) (x → −x, w → −w; DDPG/TD3; SAC ignores it)."""
     n_step_returns: int = 1
     """n of the critic's n-step return targets (1 = the paper's one-step TD target; not with ImR)."""
 
@@ -157,9 +166,7 @@ class TrainConfig:
                 raise ConfigError(name, f"must be true or false, got {getattr(self, name)!r}")
         if self.n_step_returns > 1 and self.mechanism == "imr":
             raise ConfigError("n_step_returns", "n-step returns are not combined with ImR (use 1)")
-        if self.algorithm == "sac" and (self.bc_weight > 0 or self.symmetric_actor):
-            raise ConfigError("bc_weight" if self.bc_weight > 0 else "symmetric_actor",
-                              "is implemented for DDPG/TD3 only (set 0 / false for SAC)")
+
         _number(self, "imr_ratio", low=0.0, high=1.0, high_open=True)
         for name in ("buffer_size", "batch_size", "gradient_steps", "train_starts", "model_n", "mpc_horizon",
                      "imr_rollout_length", "imr_buffer_size", "demo_buffer_size", "imr_start_window", "eval_starts", "checkpoint_every",
@@ -204,6 +211,13 @@ class TrainConfig:
     def mechanism(self) -> str | None:
         """'mge', 'imr' or None."""
         return METHODS[self.method][1]
+
+    @classmethod
+    def from_preset(cls, preset: str = "default", **changes) -> TrainConfig:
+        """The config of a preset ('paper' or 'default', see PRESETS) with some fields changed."""
+        if preset not in PRESETS:
+            raise ConfigError("preset", f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
+        return cls(**{**PRESETS[preset], **changes})
 
     def replace(self, **changes) -> TrainConfig:
         """A validated copy with some fields changed."""
@@ -260,8 +274,9 @@ class TrainConfig:
         return cls.from_dict(document)
 
 
-def load_config(path: str | Path, **overrides) -> TrainConfig:
-    """Read a TOML file into a TrainConfig; ``overrides`` (not None) replace file values."""
+def load_config(path: str | Path, preset: str | None = None, **overrides) -> TrainConfig:
+    """Read a TOML file into a TrainConfig; ``overrides`` (not None) replace file values, which
+    replace the ``preset``'s (PRESETS; None = the defaults)."""
     path = Path(path)
     try:
         text = path.read_text()
@@ -269,7 +284,16 @@ def load_config(path: str | Path, **overrides) -> TrainConfig:
         raise FileNotFoundError(f"config file {path} does not exist") from None
     except UnicodeDecodeError:
         raise ConfigError("config", f"{path} is not a text file") from None
-    config = TrainConfig.from_toml(text, source=str(path))
+    if preset is not None:
+        if preset not in PRESETS:
+            raise ConfigError("preset", f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
+        try:
+            document = {**PRESETS[preset], **tomllib.loads(text)}
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError("config", f"{path} is not valid TOML: {exc}") from None
+        config = TrainConfig.from_dict(document)
+    else:
+        config = TrainConfig.from_toml(text, source=str(path))
     changes = {k: v for k, v in overrides.items() if v is not None}
     return config.replace(**changes) if changes else config
 
