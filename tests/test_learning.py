@@ -1,0 +1,64 @@
+"""Issue 11 learning mechanisms: mirror symmetry, symmetric actor, BC demo buffer, presets."""
+
+import numpy as np
+import pytest
+import torch as th
+
+from vcskill.agents import TrainConfig
+from vcskill.agents.config import PRESETS
+from vcskill.agents.symmetry import ACT_SIGN, OBS_SIGN, mirror_action, mirror_error, mirror_obs
+
+
+@pytest.mark.parametrize("angle, offset, seed", [(2.0, 0.3, 0), (-1.5, 0.1, 1), (0.5, -0.4, 2)])
+def test_mirror_map_is_an_exact_symmetry_of_the_env(angle, offset, seed):
+    assert mirror_error(angle_deg=angle, offset_mm=offset, seed=seed, steps=40) < 1e-9
+
+
+def test_a_wrong_mirror_map_is_detected(monkeypatch):
+    sign = OBS_SIGN.copy()
+    sign[1] = -1.0
+    monkeypatch.setattr("vcskill.agents.symmetry.OBS_SIGN", sign)
+    assert mirror_error() > 1e-3
+
+
+def test_symmetric_actor_is_equivariant():
+    from vcskill.agents.algorithms import make_algorithm
+    from vcskill.env import PegInHoleEnv
+
+    env = PegInHoleEnv()
+    model = make_algorithm(TrainConfig(symmetric_actor=True, seed=3), env.observation_space, env.action_space)
+    obs = th.as_tensor(np.random.default_rng(0).normal(size=(64, 13)).astype(np.float32))
+    with th.no_grad():
+        direct, mirrored = model.actor(obs), model.actor(mirror_obs(obs))
+        target = model.actor_target(mirror_obs(obs))
+    assert th.allclose(mirrored, mirror_action(direct), atol=1e-6)
+    assert th.allclose(target, mirror_action(model.actor_target(obs)), atol=1e-6)
+    assert list(np.flatnonzero(ACT_SIGN < 0)) == [0, 2]
+
+
+@pytest.mark.parametrize("on_overload", ["recover", "continue"])
+def test_demo_buffer_holds_exactly_the_stored_mpc_steps(tmp_path, on_overload):
+    from vcskill.agents.training import Trainer
+    from vcskill.task import TaskConfig
+
+    task = TaskConfig(max_steps=12, force_limit_xy_N=4.0, torque_limit_Nm=0.05, start_gap_mm=0.0)  # overloads
+    config = TrainConfig(method="mge", episodes=4, mge_episodes=2, seed=5, tensorboard=False, bc_weight=0.4,
+                         task=task, on_overload=on_overload)
+    trainer = Trainer.fresh(config, tmp_path)
+    records = [trainer.run_episode() for _ in range(4)]
+    assert sum(r.overloads for r in records) > 0
+    if on_overload == "continue":
+        assert sum(r.skipped for r in records[:2]) > 0  # LPPR steps happened during the MPC episodes
+    demos = trainer.demos
+    mpc_stored = sum(r.stored for r in records if r.action_source == "mpc")
+    assert demos.added == {"mpc": mpc_stored, "self": 0} and demos.size() == mpc_stored
+    real = trainer.model.replay_buffer.real_transitions()
+    rows = {(o.tobytes(), a.tobytes()) for o, a in zip(real["obs"][:mpc_stored], real["actions"][:mpc_stored])}
+    assert all((o.tobytes(), a.tobytes()) in rows for o, a in zip(demos.obs[:mpc_stored], demos.actions[:mpc_stored]))
+
+
+def test_paper_preset_turns_every_new_mechanism_off():
+    paper = TrainConfig.from_preset("paper")
+    assert paper.bc_weight == 0 and not paper.symmetric_actor and not paper.bc_self_imitation
+    assert paper.actor_noise_sigma == paper.noise_sigma == 0.2 and paper.n_step_returns == 1
+    assert set(PRESETS["paper"]) <= set(TrainConfig.__dataclass_fields__)
