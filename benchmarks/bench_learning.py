@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-PAPER = dict(actor_noise_sigma=0.2, bc_weight=0.0, bc_self_imitation=False, symmetric_actor=False)
-BC = dict(PAPER, bc_weight=0.4, actor_noise_sigma=0.1)
+PAPER = dict(actor_noise_scale=1.0, bc_weight=0.0, bc_self_imitation=False, symmetric_actor=False, n_step_returns=1)
+BC = dict(PAPER, bc_weight=0.4, actor_noise_scale=0.5)
 VARIANTS: dict[str, dict] = {
     "paper": PAPER,
     "bc": BC,

@@ -60,5 +60,10 @@ def test_demo_buffer_holds_exactly_the_stored_mpc_steps(tmp_path, on_overload):
 def test_paper_preset_turns_every_new_mechanism_off():
     paper = TrainConfig.from_preset("paper")
     assert paper.bc_weight == 0 and not paper.symmetric_actor and not paper.bc_self_imitation
-    assert paper.actor_noise_sigma == paper.noise_sigma == 0.2 and paper.n_step_returns == 1
+    assert paper.actor_noise_scale == 1.0 and paper.noise_sigma == 0.2 and paper.n_step_returns == 1
     assert set(PRESETS["paper"]) <= set(TrainConfig.__dataclass_fields__)
+    default = TrainConfig()
+    assert default.bc_weight == 0.4 and default.symmetric_actor and default.bc_self_imitation
+    assert default.actor_noise_scale * default.noise_sigma == pytest.approx(0.1)
+    differing = {k for k in TrainConfig.__dataclass_fields__ if getattr(paper, k) != getattr(default, k)}
+    assert differing == {k for k, v in PRESETS["paper"].items() if getattr(default, k) != v}

@@ -36,7 +36,7 @@ ON_OVERLOAD = ("recover", "continue")
 #: Algorithm 1 (docs/results.md Fig. 4); 'default': the dataclass defaults (issue 11's measured
 #: recipe). Fields not listed are the same in both.
 PRESETS: dict[str, dict] = {
-    "paper": dict(actor_noise_sigma=0.2, bc_weight=0.0, bc_self_imitation=False, symmetric_actor=False,
+    "paper": dict(actor_noise_scale=1.0, bc_weight=0.0, bc_self_imitation=False, symmetric_actor=False,
                   n_step_returns=1),
     "default": {},
 }
@@ -77,17 +77,17 @@ class TrainConfig:
     """Std of the Gaussian exploration noise on the normalized action (10 % of the range [−1, 1])."""
 
     # --- learning from the MPC's data, symmetry (issue 11; vcskill.agents.cloning, .symmetry) ---
-    actor_noise_sigma: float = 0.2
-    """Std of the Gaussian noise on the actor's own actions (DDPG/TD3; paper: = noise_sigma, 0.2);
-    noise_sigma stays the std on the MPC's actions."""
-    bc_weight: float = 0.0
+    actor_noise_scale: float = 0.5
+    """The actor's own exploration noise is actor_noise_scale × noise_sigma (DDPG/TD3; the MPC's
+    actions keep noise_sigma; paper: 1, i.e. σ = 0.2 on every action; default 0.5: σ = 0.1)."""
+    bc_weight: float = 0.4
     """Weight of the behaviour-cloning term on the demo buffer in the actor loss, beside the
     Q term normalized by mean|Q| (TD3+BC's 1/α; 0 = off, the paper's DDPG). DDPG/TD3 (SAC ignores it)."""
-    bc_self_imitation: bool = False
+    bc_self_imitation: bool = True
     """Add the stored transitions of the actor's own successful training episodes to the demo buffer."""
     demo_buffer_size: int = 20000
     """Capacity of the FIFO demo buffer (MPC transitions, and own successes with bc_self_imitation)."""
-    symmetric_actor: bool = False
+    symmetric_actor: bool = True
     """Mirror-equivariant actor ½(μ(s) + M μ(M s)) (x → −x, w → −w; DDPG/TD3; SAC ignores it)."""
     n_step_returns: int = 1
     """n of the critic's n-step return targets (1 = the paper's one-step TD target; not with ImR)."""
@@ -159,7 +159,7 @@ class TrainConfig:
             _number(self, name, low=0.0, low_open=True, high=1.0)
         _number(self, "gamma", low=0.0, high=1.0)
         _number(self, "noise_sigma", low=0.0)
-        _number(self, "actor_noise_sigma", low=0.0)
+        _number(self, "actor_noise_scale", low=0.0)
         _number(self, "bc_weight", low=0.0)
         for name in ("bc_self_imitation", "symmetric_actor"):
             if not isinstance(getattr(self, name), bool):

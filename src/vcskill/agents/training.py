@@ -180,8 +180,9 @@ class Trainer:
     def _policy_explore(self, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """The learner's exploration action: μ(s) + noise (DDPG, TD3), or a SAC sample."""
         action = policy_actions(self.model, np.asarray(obs, dtype=np.float32)[None], deterministic=False)[0]
-        # HOOK (issue 11): the actor's own actions get actor_noise_sigma (the MPC's keep noise_sigma)
-        return action if self.config.algorithm == "sac" else self._noisy(action, rng, self.config.actor_noise_sigma)
+        # HOOK (issue 11): the actor's own actions get σ = actor_noise_scale · noise_sigma (the MPC's: noise_sigma)
+        sigma = self.config.actor_noise_scale * self.config.noise_sigma
+        return action if self.config.algorithm == "sac" else self._noisy(action, rng, sigma)
 
     def deterministic_policy(self, obs: np.ndarray) -> np.ndarray:
         """The noise-free policy (SAC: its mean action)."""
