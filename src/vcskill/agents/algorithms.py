@@ -116,7 +116,8 @@ def make_algorithm(config: TrainConfig, observation_space, action_space, logger:
         policy = SymmetricTD3Policy
     model = cls(policy, None, _init_setup_model=False, **kwargs)
     if config.algorithm != "sac":
-        model.bc_weight = float(config.bc_weight)  # the demo buffer is attached by the training loop
+        model.bc_weight = float(config.bc_weight)
+        model.bc_mpc_share = float(config.bc_mpc_share)  # the demo buffer is attached by the training loop
     model.observation_space = observation_space
     model.action_space = action_space
     model.n_envs = 1

@@ -48,8 +48,20 @@ class DemoBuffer:
         self.pos = (self.pos + 1) % self.capacity
         self.full = self.full or self.pos == 0
 
-    def sample(self, n: int) -> tuple[th.Tensor, th.Tensor]:
-        index = self.rng.integers(0, self.size(), size=n)
+    def sample(self, n: int, mpc_share: float = 0.0) -> tuple[th.Tensor, th.Tensor]:
+        """n rows, uniform over the buffer; with ``mpc_share`` > 0 (and both sources present)
+        exactly round(mpc_share · n) of them from the MPC's demonstrations, the rest from own successes."""
+        if mpc_share <= 0:
+            index = self.rng.integers(0, self.size(), size=n)
+        else:
+            source = self.source[:self.size()]
+            mpc, own = np.flatnonzero(source == 0), np.flatnonzero(source == 1)
+            if len(mpc) == 0 or len(own) == 0:
+                index = self.rng.integers(0, self.size(), size=n)
+            else:
+                k = int(round(mpc_share * n))
+                index = np.concatenate([mpc[self.rng.integers(0, len(mpc), size=k)],
+                                        own[self.rng.integers(0, len(own), size=n - k)]])
         return th.as_tensor(self.obs[index]), th.as_tensor(self.actions[index])
 
 
@@ -58,6 +70,7 @@ class BehaviourCloningMixin:
     ``demo_buffer`` holds data; otherwise SB3's own ``train``, call for call."""
 
     bc_weight: float = 0.0
+    bc_mpc_share: float = 0.0
     demo_buffer: DemoBuffer | None = None
 
     def _excluded_save_params(self) -> list[str]:
@@ -96,7 +109,7 @@ class BehaviourCloningMixin:
             if self._n_updates % self.policy_delay == 0:
                 q = self.critic.q1_forward(replay_data.observations, self.actor(replay_data.observations))
                 q_term = -q.mean() / q.abs().mean().detach().clamp_min(1e-6)
-                demo_obs, demo_actions = self.demo_buffer.sample(batch_size)
+                demo_obs, demo_actions = self.demo_buffer.sample(batch_size, self.bc_mpc_share)
                 bc_loss = F.mse_loss(self.actor(demo_obs), demo_actions)
                 actor_loss = q_term + self.bc_weight * bc_loss
                 actor_losses.append(actor_loss.item())

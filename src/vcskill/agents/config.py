@@ -83,6 +83,9 @@ class TrainConfig:
     bc_weight: float = 0.4
     """Weight of the behaviour-cloning term on the demo buffer in the actor loss, beside the
     Q term normalized by mean|Q| (TD3+BC's 1/α; 0 = off, the paper's DDPG). DDPG/TD3 (SAC ignores it)."""
+    bc_mpc_share: float = 0.0
+    """Share of each BC minibatch drawn from the MPC's demonstrations once own successes exist
+    (0 = uniform over the demo buffer)."""
     bc_self_imitation: bool = True
     """Add the stored transitions of the actor's own successful training episodes to the demo buffer."""
     demo_buffer_size: int = 20000
@@ -161,6 +164,7 @@ class TrainConfig:
         _number(self, "noise_sigma", low=0.0)
         _number(self, "actor_noise_scale", low=0.0)
         _number(self, "bc_weight", low=0.0)
+        _number(self, "bc_mpc_share", low=0.0, high=1.0)
         for name in ("bc_self_imitation", "symmetric_actor"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(name, f"must be true or false, got {getattr(self, name)!r}")
