@@ -29,6 +29,7 @@ VARIANTS: dict[str, dict] = {
     "bc-sym": dict(BC, symmetric_actor=True),
     "bc-sym-si": dict(BC, symmetric_actor=True, bc_self_imitation=True),
     "bc-si": dict(BC, bc_self_imitation=True),
+    "default": {},  # TrainConfig's defaults
 }
 ANGLES = (-3, -2, -1, 0, 1, 2, 3)
 
@@ -54,6 +55,8 @@ def run_one(job):
     from vcskill.env import PegInHoleEnv
 
     th.set_num_threads(1)
+    overrides = dict(overrides)
+    method = overrides.pop("method", method)  # a variant may name its own method (e.g. mge-td3)
     out = Path(root) / f"{name}-s{seed}"
     config = TrainConfig(method=method, episodes=episodes, seed=seed, eval_every=5, tensorboard=False,
                          checkpoint_every=1000, **overrides)
@@ -90,7 +93,7 @@ def summarize(rows, episodes):
         med = statistics.median([t if t is not None else 10**6 for t in to90])
         final = np.mean([r["evals"][-1][1] for r in rs])
         minlast = np.mean([min(e for _, e in r["evals"][-4:]) for r in rs])
-        gaps = [max(abs(r["angles"][t] - r["angles"][-t]) for t in (1, 2, 3)) for r in rs]
+        gaps = [max(abs(r["angles"][float(t)] - r["angles"][float(-t)]) for t in (1, 2, 3)) for r in rs]
         full = sum(all(v == 1.0 for v in r["angles"].values()) for r in rs)
         q = np.mean([r["q0"] for r in rs if r["q0"] is not None] or [np.nan])
         mc = np.mean([r["mc"] for r in rs if r["mc"] is not None] or [np.nan])
@@ -112,7 +115,15 @@ def main(argv=None):
     parser.add_argument("--set", action="append", default=[], metavar="VARIANT:FIELD=VALUE",
                         help="define/extend a variant, e.g. bc2:bc_weight=1.0 (based on 'bc' unless "
                              "VARIANT=BASE+NAME)")
+    parser.add_argument("--merge", nargs="+", metavar="ROWS.json",
+                        help="only print the table of earlier batches' rows.json files (variant names as run)")
     args = parser.parse_args(argv)
+    if args.merge:
+        rows = [r for path in args.merge for r in json.loads(Path(path).read_text())]
+        for r in rows:
+            r["angles"] = {float(k): v for k, v in r["angles"].items()}
+        print(summarize(rows, args.episodes))
+        return 0
     for item in args.set:
         target, _, assignment = item.partition(":")
         base, _, new = target.partition("+")
