@@ -11,7 +11,6 @@ Never run seeds 0–9 here: they are the evaluation seeds.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import multiprocessing as mp
 import statistics
@@ -66,10 +65,13 @@ def run_one(job):
     evals = [(r.episode, r.eval_success) for r in result.records if r.eval_success is not None]
     policy = load_policy(out)
     angles = {s.angle_deg: s.success_rate for s in evaluate_angles(policy.act, config.task, ANGLES, trials=5)}
-    obs = result.records and policy.model.replay_buffer  # not saved; use the trainer's buffer below
-    from vcskill.agents.replay import MixedReplayBuffer  # noqa: F401
+    import pickle
 
-    sat = None
+    from vcskill.agents.checkpoint import latest_checkpoint
+
+    with open(latest_checkpoint(out) / "replay_buffer.pkl", "rb") as f:
+        replay = pickle.load(f)
+    sat = actor_saturation(policy.model, replay.real_transitions()["obs"]).tolist()  # share beyond |0.95|
     q0 = mc = None
     try:
         env = PegInHoleEnv(config.task)
@@ -85,7 +87,7 @@ def summarize(rows, episodes):
     for r in rows:
         by.setdefault(r["name"], []).append(r)
     lines = ["| change | seeds | ep to 90 % (per seed) | median | reached | final | min last 4 | ±θ max gap | "
-             "1.0 on ±3° | Q(s0)/MC | wall s |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "1.0 on ±3° | Q(s0)/MC | saturated dims | wall s |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, rs in by.items():
         rs.sort(key=lambda r: r["seed"])
         to90 = [r["to90"] for r in rs]
@@ -97,10 +99,12 @@ def summarize(rows, episodes):
         full = sum(all(v == 1.0 for v in r["angles"].values()) for r in rs)
         q = np.mean([r["q0"] for r in rs if r["q0"] is not None] or [np.nan])
         mc = np.mean([r["mc"] for r in rs if r["mc"] is not None] or [np.nan])
+        sat = np.mean([r["sat"] for r in rs if r.get("sat")] or [[np.nan] * 6], axis=0)
+        sat_text = " ".join(f"{x:.2f}" for x in sat)
         lines.append(
             f"| {name} | {rs[0]['seed']}–{rs[-1]['seed']} | {' '.join(str(t) if t else '–' for t in to90)} | "
             f"{med if med < 10**6 else '–'} | {len(reached)}/{len(rs)} | {final:.2f} | {minlast:.2f} | "
-            f"{max(gaps):.1f} | {full}/{len(rs)} | {q:.1f}/{mc:.1f} | {np.mean([r['wall'] for r in rs]):.0f} |")
+            f"{max(gaps):.1f} | {full}/{len(rs)} | {q:.1f}/{mc:.1f} | {sat_text} | {np.mean([r['wall'] for r in rs]):.0f} |")
     return "\n".join(lines)
 
 

@@ -53,8 +53,10 @@ def test_demo_buffer_holds_exactly_the_stored_mpc_steps(tmp_path, on_overload):
     mpc_stored = sum(r.stored for r in records if r.action_source == "mpc")
     assert demos.added == {"mpc": mpc_stored, "self": 0} and demos.size() == mpc_stored
     real = trainer.model.replay_buffer.real_transitions()
-    rows = {(o.tobytes(), a.tobytes()) for o, a in zip(real["obs"][:mpc_stored], real["actions"][:mpc_stored])}
-    assert all((o.tobytes(), a.tobytes()) in rows for o, a in zip(demos.obs[:mpc_stored], demos.actions[:mpc_stored]))
+    stored_rows = zip(real["obs"][:mpc_stored], real["actions"][:mpc_stored], strict=True)
+    rows = {(o.tobytes(), a.tobytes()) for o, a in stored_rows}
+    demo_rows = zip(demos.obs[:mpc_stored], demos.actions[:mpc_stored], strict=True)
+    assert all((o.tobytes(), a.tobytes()) in rows for o, a in demo_rows)
 
 
 def test_paper_preset_turns_every_new_mechanism_off():

@@ -173,7 +173,8 @@ class TrainConfig:
 
         _number(self, "imr_ratio", low=0.0, high=1.0, high_open=True)
         for name in ("buffer_size", "batch_size", "gradient_steps", "train_starts", "model_n", "mpc_horizon",
-                     "imr_rollout_length", "imr_buffer_size", "demo_buffer_size", "imr_start_window", "eval_starts", "checkpoint_every",
+                     "imr_rollout_length", "imr_buffer_size", "demo_buffer_size", "imr_start_window", "eval_starts",
+                     "checkpoint_every",
                      "n_step_returns"):
             _integer(self, name, 1)
         for name in ("mge_episodes", "mge_warmup_steps", "imr_rollouts_per_step", "eval_every"):
