@@ -9,8 +9,8 @@ import time
 
 import numpy as np
 
-from vcskill.experiments.baselines import RecoveryHeuristic
 from vcskill.env import PegInHoleEnv
+from vcskill.experiments.baselines import RecoveryHeuristic
 
 
 def time_policy(env, policy, steps: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:

@@ -9,8 +9,8 @@ import time
 
 import numpy as np
 
-from vcskill.env import PegInHoleEnv
 from vcskill.agents.mge import exploration_mpc
+from vcskill.env import PegInHoleEnv
 
 
 def main(steps: int = 600) -> None:

@@ -25,9 +25,9 @@ from vcskill.agents import (
 )
 from vcskill.agents.algorithms import load_algorithm, make_algorithm
 from vcskill.agents.checkpoint import latest_checkpoint
-from vcskill.cli.evaluate import parse_angles
 from vcskill.agents.mge import ModelGuidedExploration
 from vcskill.cli import main
+from vcskill.cli.evaluate import parse_angles
 from vcskill.env import PegInHoleEnv
 from vcskill.models import KalmanLocalModel
 from vcskill.task import ConfigError, TaskConfig, denormalize_action
@@ -229,7 +229,8 @@ def test_no_lppr_transition_reaches_the_replay_buffer_or_r_fitting(tmp_path, on_
     log = record_steps(trainer.env)
     fitted = []
     observe = trainer.exploration.mpc.observe
-    trainer.exploration.mpc.observe = lambda s, a, s2: (fitted.append((s.copy(), a.copy(), s2.copy())), observe(s, a, s2))
+    trainer.exploration.mpc.observe = lambda s, a, s2: (fitted.append((s.copy(), a.copy(), s2.copy())),
+                                                        observe(s, a, s2))
     result = trainer.run(plot=False)
     steps = steps_of(log)
     learner_steps = [e for e in steps if not e["lppr"] and not e["sim_error"]]

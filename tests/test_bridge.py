@@ -20,7 +20,6 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import vcskill  # noqa: F401  (registers the env)
-from vcskill.cli import serve_sim as commands
 from vcskill.bridge.client import RemotePegInHoleEnv
 from vcskill.bridge.protocol import (
     ERRORS,
@@ -40,6 +39,7 @@ from vcskill.bridge.protocol import (
     parse_robot_url,
 )
 from vcskill.bridge.server import SimServer
+from vcskill.cli import serve_sim as commands
 from vcskill.env import PegInHoleEnv
 from vcskill.task import TaskConfig, denormalize_action
 

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from test_bridge import TOKEN, Raw, wait_until
-from vcskill.cli import serve_sim as commands
 from vcskill.bridge.client import RemotePegInHoleEnv
 from vcskill.bridge.server import SimServer
+from vcskill.cli import serve_sim as commands
 
 
 def pending_connections(server) -> int:

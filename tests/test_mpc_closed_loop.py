@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from vcskill.env import PegInHoleEnv
 from vcskill.agents.mge import EXPLORATION_STIFFNESS_FLOOR, exploration_mpc
+from vcskill.env import PegInHoleEnv
 from vcskill.experiments.baselines import MPCController
 from vcskill.rollout import Start, rollout
 

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from tests.conftest import physical_step
 
-from vcskill.experiments.baselines import PurePushController, RecoveryHeuristic
 from vcskill.env import PegInHoleEnv
+from vcskill.experiments.baselines import PurePushController, RecoveryHeuristic
 from vcskill.rollout import Start, rollout
 from vcskill.task import TaskConfig
 

@@ -13,6 +13,7 @@ import gymnasium as gym
 from vcskill.bridge.client import RemotePegInHoleEnv
 from vcskill.env import PegInHoleEnv
 
+
 def make_env(robot: str | None = None, **kwargs) -> gym.Env:
     """Entry point of ``vcskill/PegInHole2D-v0``; ``robot="tcp://host:port"`` drives a remote robot."""
     if robot:

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
 from typing import Protocol
 
 import numpy as np
@@ -24,7 +24,7 @@ import numpy as np
 from vcskill.task import TaskConfig, denormalize_action
 
 
-class Ending(str, Enum):
+class Ending(StrEnum):
     """How an episode ended (the first that applies, in this order)."""
 
     SUCCESS = "success"

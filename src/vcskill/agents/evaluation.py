@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vcskill.env import PegInHoleEnv
-from vcskill.rollout import EpisodeOutcome, Ending, PolicyController, Start, rollout, table2_starts
+from vcskill.rollout import Ending, EpisodeOutcome, PolicyController, Start, rollout, table2_starts
 from vcskill.task import TaskConfig
 
 Policy = Callable[[np.ndarray], np.ndarray]
@@ -39,10 +39,12 @@ class AngleSummary:
     """Largest |f_x|, |f_y| [N], |m_w| [N·m] over all trials."""
 
 
-def evaluate_starts(policy: Policy, env: PegInHoleEnv, starts: Sequence[Start]) -> list[EpisodeOutcome]:
-    """One deterministic episode per start (the env reseeded with the start's index)."""
+def evaluate_starts(policy: Policy, env: PegInHoleEnv, starts: Sequence[Start], on_step=None
+                    ) -> list[EpisodeOutcome]:
+    """One deterministic episode per start (the env reseeded with the start's index); ``on_step``
+    as in :func:`~vcskill.rollout.rollout`."""
     controller = PolicyController(policy)
-    return [rollout(env, controller, start, seed=i) for i, start in enumerate(starts)]
+    return [rollout(env, controller, start, seed=i, on_step=on_step) for i, start in enumerate(starts)]
 
 
 def summarize(angle_deg: float, outcomes: Sequence[EpisodeOutcome]) -> AngleSummary:

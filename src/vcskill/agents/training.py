@@ -12,6 +12,12 @@ transition); then per step:
    (MGE: R_fitting, refit once full; ImR: imagined rollouts);
 3. one SB3 gradient step (``model.train``) — from the first stored transition on.
 
+Beyond the paper (the default preset; ``--preset paper`` turns each off, docs/agents.md): the
+MPC's stored transitions are demonstrations for a behaviour-cloning term in the actor loss
+(``vcskill.agents.cloning``), and so are the stored actor steps of every successful episode
+(self-imitation); the actor is mirror-symmetric (``vcskill.agents.symmetry``) and explores with
+σ = actor_noise_scale · noise_sigma.
+
 Why our own loop instead of SB3's ``learn`` with ``_sample_action``/``_store_transition``
 overrides: ``learn`` runs through a VecEnv that resets inside ``step`` (the LPPR recovery would
 hide in the step that overloaded), its callbacks can only stop a run *before* the last
@@ -35,7 +41,9 @@ import torch as th
 
 from vcskill.agents import checkpoint as ckpt
 from vcskill.agents.algorithms import load_algorithm, make_algorithm, policy_actions
+from vcskill.agents.cloning import DemoBuffer
 from vcskill.agents.config import TrainConfig
+from vcskill.agents.diagnostics import DIAGNOSTICS_FILE, Diagnostics, learner_diagnostics
 from vcskill.agents.evaluation import evaluate_starts
 from vcskill.agents.exploration import ActorExploration, ExplorationMechanism
 from vcskill.agents.imr import ImaginationExploration, ImaginationRollouts
@@ -115,13 +123,15 @@ class _Behaviour:
 
     def __init__(self, mechanism: ExplorationMechanism, learner: Trainer, stats: EpisodeStats):
         self.mechanism, self.learner, self.stats = mechanism, learner, stats
+        self.source = ""
+        """Who chose the latest action: 'mpc' or 'actor'."""
 
     def reset(self) -> None:
         pass
 
     def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
-        action, source = self.mechanism.act(obs, self.learner)
-        self.stats.acted[source] += 1
+        action, self.source = self.mechanism.act(obs, self.learner)
+        self.stats.acted[self.source] += 1
         return action.astype(np.float32)
 
 
@@ -165,6 +175,10 @@ class Trainer:
         self._eval_env: PegInHoleEnv | None = None
         self._eval_starts = evaluation_starts(config.task, config.eval_starts)
         self.model.vcskill_config = config.to_dict()
+        self.demos: DemoBuffer | None = state.get("demos")
+        """Demonstrations for the actor's cloning term (None without it); the learner samples them."""
+        self.model.demo_buffer = self.demos
+        self.diagnostics = Diagnostics(out_dir / DIAGNOSTICS_FILE)
 
     # --- construction ---------------------------------------------------------------------
     @classmethod
@@ -173,9 +187,12 @@ class Trainer:
         env = LPPREventLog(make_env(config.robot or None, task=config.task, on_overload=config.on_overload))
         model = make_algorithm(config, env.observation_space, env.action_space,
                                _make_logger(out_dir, config.tensorboard))  # seeds numpy, random, torch
-        seeds = np.random.SeedSequence(config.seed).spawn(2)
+        seeds = np.random.SeedSequence(config.seed).spawn(3)  # children 0 and 1 as with spawn(2)
         state = dict(env=env, exploration=make_exploration(config, np.random.default_rng(seeds[1])),
                      noise_rng=np.random.default_rng(seeds[0]), records=[], next_episode=0, total_steps=0)
+        if config.uses_cloning:
+            state["demos"] = DemoBuffer(config.demo_buffer_size, env.observation_space.shape[0],
+                                        env.action_space.shape[0], np.random.default_rng(seeds[2]))
         return cls(config, out_dir, model, state)
 
     @classmethod
@@ -195,8 +212,9 @@ class Trainer:
         return trainer
 
     # --- the Learner the mechanisms act through ---------------------------------------------
-    def noisy(self, action: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
-        sigma = self.config.noise_sigma
+    def noisy(self, action: np.ndarray, rng: np.random.Generator | None = None, sigma: float | None = None
+              ) -> np.ndarray:
+        sigma = self.config.noise_sigma if sigma is None else sigma
         if sigma > 0:
             action = action + (rng or self.noise_rng).normal(0.0, sigma, size=action.shape)
         return np.clip(action, -1.0, 1.0)
@@ -204,7 +222,9 @@ class Trainer:
     def explore(self, obs: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
         """The learner's exploration action: μ(s) + noise (DDPG, TD3), or a SAC sample."""
         action = policy_actions(self.model, np.asarray(obs, dtype=np.float32)[None], deterministic=False)[0]
-        return action if self.config.algorithm == "sac" else self.noisy(action, rng)
+        if self.config.algorithm == "sac":
+            return action
+        return self.noisy(action, rng, self.config.actor_noise_scale * self.config.noise_sigma)
 
     def store_synthetic(self, obs, next_obs, action, reward, done) -> None:
         self.model.replay_buffer.add_synthetic(obs, next_obs, action, reward, done)
@@ -223,6 +243,8 @@ class Trainer:
             # the actor takes over: warm start it on the MPC's experience first
             model.train(gradient_steps=config.mge_warmup_steps, batch_size=config.batch_size)
         stats = EpisodeStats()
+        behaviour = _Behaviour(self.exploration, self, stats)
+        own_steps = []  # the actor's stored (s, a) of this episode: demonstrations if it succeeds
 
         def learn(step: Step) -> None:
             info = step.info
@@ -231,21 +253,30 @@ class Trainer:
                 # u = [a, ε] was not the learner's action (eq. 20): no R_DDPG, no R_fitting
                 stats.skipped += 1
                 stats.lppr_events += int(info["lppr_active"])
+                if buffer.size():  # the stored sequence breaks here (n-step returns stop at it)
+                    buffer.timeouts[(buffer.pos - 1) % buffer.buffer_size] = True
             else:
+                # an episode end without termination is a time-out (one-step targets: no change)
                 buffer.add(step.obs[None], step.next_obs[None], step.action[None],
                            np.array([step.reward], dtype=np.float32), np.array([step.terminated]),
-                           [{"TimeLimit.truncated": False}])  # R_DDPG ← R_DDPG ∪ (s_t, a_t, r_t, s_t+1)
+                           [{"TimeLimit.truncated": step.truncated and not step.terminated}])  # R_DDPG ∪ (s, a, r, s')
                 stats.stored += 1
+                if self.demos is not None and behaviour.source == "mpc":
+                    self.demos.add(step.obs, step.action, "mpc")  # a stored MPC step is a demonstration
+                elif self.demos is not None and config.bc_self_imitation:
+                    own_steps.append((step.obs, step.action))
                 stats.synthetic += self.exploration.on_stored(step.obs, step.action, step.next_obs, self)
             if buffer.size() >= config.train_starts:
                 model.train(gradient_steps=config.gradient_steps, batch_size=config.batch_size)  # critic, actor
             model.num_timesteps += 1
             self.total_steps += 1
 
-        outcome = rollout(self.env, _Behaviour(self.exploration, self, stats),
-                          seed=config.seed if episode == 0 else None, on_step=learn)
+        outcome = rollout(self.env, behaviour, seed=config.seed if episode == 0 else None, on_step=learn)
         stats.lppr_events += int("lppr_event" in outcome.reset_info)  # the recovery at this reset
         model._episode_num += 1
+        if outcome.success:
+            for s, a in own_steps:  # self-imitation: the actor's own success joins the demonstrations
+                self.demos.add(s, a, "self")
         record = EpisodeRecord(
             episode=episode + 1, episode_return=outcome.episode_return, length=outcome.steps,
             success=outcome.success, overloads=stats.overloads, lppr_events=stats.lppr_events,
@@ -256,20 +287,33 @@ class Trainer:
         )
         if config.eval_every and (episode + 1) % config.eval_every == 0:
             started = time.perf_counter()
-            outcomes = self.evaluate()
+            outcomes, first_obs, discounted = self.evaluate(with_returns=True)
             self.eval_time_s += time.perf_counter() - started
             record.eval_success = sum(o.success for o in outcomes) / len(outcomes)
             record.eval_return = float(np.mean([o.episode_return for o in outcomes]))
+            row = learner_diagnostics(self, record, np.array(first_obs), discounted)
+            self.diagnostics.write(row, self.model.logger)
         self.next_episode += 1
         self.records.append(record)
         self._log(record)
         return record
 
-    def evaluate(self):
-        """Deterministic episodes on the fixed starts (own env: training is not disturbed)."""
+    def evaluate(self, with_returns: bool = False):
+        """Deterministic episodes on the fixed starts (own env: training is not disturbed).
+
+        with_returns: also the first observation and the discounted return of each episode,
+        (outcomes, first observations, discounted returns), for the Q diagnostics."""
         if self._eval_env is None:
             self._eval_env = PegInHoleEnv(self.config.task, on_overload="recover")
-        return evaluate_starts(self.deterministic_policy, self._eval_env, self._eval_starts)
+        if not with_returns:
+            return evaluate_starts(self.deterministic_policy, self._eval_env, self._eval_starts)
+        steps: list[list[Step]] = []
+        outcomes = evaluate_starts(self.deterministic_policy, self._eval_env, self._eval_starts,
+                                   on_step=lambda step: (steps.append([]) if step.t == 0 else None,
+                                                         steps[-1].append(step)))
+        gamma = self.config.gamma
+        returns = [sum(gamma ** s.t * s.reward for s in episode) for episode in steps]
+        return outcomes, [episode[0].obs for episode in steps], returns
 
     def _log(self, record: EpisodeRecord) -> None:
         logger = self.model.logger
@@ -290,7 +334,7 @@ class Trainer:
         return dict(version=2, config=self.config.to_dict(), env=self.env, exploration=self.exploration,
                     noise_rng=self.noise_rng, records=self.records,
                     next_episode=self.next_episode, total_steps=self.total_steps, wall_time_s=self.wall_time_s,
-                    eval_time_s=self.eval_time_s)
+                    eval_time_s=self.eval_time_s, demos=self.demos)
 
     def checkpoint(self) -> Path:
         return ckpt.save_checkpoint(self.out_dir, self.next_episode, self.model, self.state())
@@ -308,6 +352,7 @@ class Trainer:
 
         config = self.config
         write_csv(self.out_dir / LOG_FILE, self.records)  # a resumed run drops rows past its checkpoint
+        self.diagnostics.keep_until(self.next_episode)
         bar = tqdm(total=config.episodes, initial=self.next_episode, desc=config.method, unit="ep",
                    disable=not progress, dynamic_ncols=True)
         completed = True

@@ -109,9 +109,8 @@ def collect_episodes(task: TaskConfig, n_tuples: int, seed: int, progress=None) 
     total, first = 0, True
     while total < n_tuples:
         kept: list[Step] = []
-        keep = (lambda step: kept.append(step) if not step.info["lppr_active"] and step.info["sim_error"] is None
-                else None)
-        rollout(env, controller, seed=seed if first else None, on_step=keep)
+        rollout(env, controller, seed=seed if first else None, on_step=kept.append)
+        kept = [k for k in kept if not k.info["lppr_active"] and k.info["sim_error"] is None]
         first = False
         kept = kept[:n_tuples - total]
         if kept:

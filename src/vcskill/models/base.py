@@ -35,6 +35,6 @@ class LocalModel(ABC):
     def ready(self) -> bool:
         """True once the fitting buffer holds n transitions (the planner uses the prior before)."""
 
-    def refit(self) -> None:
+    def refit(self) -> None:  # noqa: B027 - a no-op for models that have nothing to fit
         """Fit to the current R_fitting now (Algorithm 1 refits once R_fitting is full). Models
         that fit lazily would otherwise do it at their next query, with the same result."""
