@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vcskill.agents.config import PRESETS
 from vcskill.experiments.robustness import ANGLES_DEG, TABLE2_SEED_OFFSET, table2_trials
 from vcskill.rollout import PolicyController
 
@@ -29,10 +30,23 @@ METHOD_LABELS = {
     "mge-warm": "DDPG-MGE + warm start",
     "imr-x": "DDPG-ImR, MGE's KLMF",
     "mge-eta": "DDPG-MGE, η online",
+    "mge-paper": "DDPG-MGE, paper preset",
+    "ddpg-paper": "DDPG, paper preset",
+    "imr-paper": "DDPG-ImR, paper preset",
+    "td3-paper": "TD3, paper preset",
+    "sac-paper": "SAC, paper preset",
+    "mge-no-bc": "DDPG-MGE − cloning",
+    "mge-no-si": "DDPG-MGE − self-imitation",
+    "mge-no-sym": "DDPG-MGE − symmetric actor",
+    "mge-noise-0.2": "DDPG-MGE, actor σ 0.2",
 }
 #: Sweep names that are a method plus TrainConfig overrides (not in the paper: our variants).
 VARIANTS = {"mge-warm": ("mge", {"mge_warmup_steps": 3000}), "imr-x": ("imr", {"imr_model": "exploration"}),
-            "mge-eta": ("mge", {"model_eta_online": True})}
+            "mge-eta": ("mge", {"model_eta_online": True}),
+            **{f"{m}-paper": (m, PRESETS["paper"]) for m in ("mge", "ddpg", "imr", "td3", "sac")},
+            # the default recipe with one of its departures from the paper turned off (docs/results.md)
+            "mge-no-bc": ("mge", {"bc_weight": 0.0}), "mge-no-si": ("mge", {"bc_self_imitation": False}),
+            "mge-no-sym": ("mge", {"symmetric_actor": False}), "mge-noise-0.2": ("mge", {"actor_noise_scale": 1.0})}
 
 
 def _trainer(params: dict, run_dir: Path):
