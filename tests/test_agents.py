@@ -322,15 +322,16 @@ def test_imr_mixes_flagged_synthetic_transitions_at_the_ratio(smoke_runs, tmp_pa
 # --- checkpoints, resume -----------------------------------------------------------------------
 @pytest.mark.parametrize("method", ["mge", "imr"])
 def test_resume_gives_the_uninterrupted_run(tmp_path, method):
-    config = tiny(method, episodes=4, seed=3, mge_episodes=1, checkpoint_every=2)
+    config = tiny(method, episodes=4, seed=3, mge_episodes=1, checkpoint_every=2, eval_every=1, eval_starts=2)
     whole = train(config, tmp_path / "whole", plot=False)
     train(config.replace(episodes=2), tmp_path / "halves", plot=False)
     halves = resume(tmp_path / "halves", episodes=4, plot=False)
     # interrupted after episode 3 (the checkpoint is at 2): episode 3 is redone identically
     train(config, tmp_path / "cut", plot=False, callback=lambda trainer, record: record.episode < 3)
     cut = resume(tmp_path / "cut", plot=False)
-    logs = [(tmp_path / name / "episodes.csv").read_bytes() for name in ("whole", "halves", "cut")]
-    assert logs[0] == logs[1] == logs[2]
+    for log in ("episodes.csv", "diagnostics.csv"):
+        logs = [(tmp_path / name / log).read_bytes() for name in ("whole", "halves", "cut")]
+        assert logs[0] == logs[1] == logs[2], log
     assert len(read_csv(tmp_path / "whole" / "episodes.csv")) == 4
     for other in (halves, cut):
         a, b = load_policy(whole.out_dir).model, load_policy(other.out_dir).model
