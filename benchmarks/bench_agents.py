@@ -7,6 +7,10 @@ the 10 fixed starts. Not a test.
 
     .venv/bin/python benchmarks/bench_agents.py                      # all methods, 110 episodes
     .venv/bin/python benchmarks/bench_agents.py --methods ddpg mge --episodes 110 --seed 0
+    .venv/bin/python benchmarks/bench_agents.py --methods ddpg mge --preset paper   # the paper's settings
+
+It also splits each run's loop time per env step into simulation (``env.step``), MPC planning
+(MGE's ``plan``), gradient updates (the learner's ``train``) and the rest.
 """
 
 from __future__ import annotations
@@ -18,6 +22,34 @@ import time
 from pathlib import Path
 
 from vcskill.agents import METHODS, TrainConfig, train
+from vcskill.agents.config import PRESETS
+from vcskill.agents.mge import ModelGuidedExploration
+from vcskill.env import PegInHoleEnv
+
+SPENT: dict[str, float] = {}
+
+
+def _timed(cls, name: str, key: str) -> None:
+    """Accumulate the wall time of ``cls.name`` in SPENT[key]."""
+    original = getattr(cls, name)
+
+    def wrapper(self, *args, **kwargs):
+        started = time.perf_counter()
+        try:
+            return original(self, *args, **kwargs)
+        finally:
+            SPENT[key] = SPENT.get(key, 0.0) + time.perf_counter() - started
+
+    setattr(cls, name, wrapper)
+
+
+def _time_learners() -> None:
+    from vcskill.agents.algorithms import ALGORITHMS
+
+    _timed(PegInHoleEnv, "step", "sim")
+    _timed(ModelGuidedExploration, "plan", "mpc")
+    for cls in ALGORITHMS.values():
+        _timed(cls, "train", "grad")
 
 
 def main() -> None:
@@ -29,13 +61,16 @@ def main() -> None:
     parser.add_argument("--eval-every", type=int, default=0)
     parser.add_argument("--out", help="keep the runs here (default: a temporary folder)")
     parser.add_argument("--json", help="also write the table as JSON")
+    parser.add_argument("--preset", choices=list(PRESETS), default="default")
     args = parser.parse_args()
+    _time_learners()
 
     root = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="vcskill-bench-"))
     rows = []
     for method in args.methods:
-        config = TrainConfig(method=method, episodes=args.episodes, seed=args.seed, eval_every=args.eval_every,
-                             tensorboard=False)
+        config = TrainConfig.from_preset(args.preset, method=method, episodes=args.episodes, seed=args.seed,
+                                         eval_every=args.eval_every, tensorboard=False)
+        SPENT.clear()
         started = time.perf_counter()
         result = train(config, root / f"{method}-{args.seed}", plot=False)
         total = time.perf_counter() - started
@@ -46,16 +81,26 @@ def main() -> None:
             successes=sum(r.success for r in records), overloads=sum(r.overloads for r in records),
             to_90_rolling=result.episodes_to_90_rolling, to_90_eval=result.episodes_to_90_eval,
             final_eval=next((r.eval_success for r in reversed(records) if r.eval_success is not None), None),
+            ms_per_step={k: 1e3 * v / records[-1].total_steps for k, v in SPENT.items()},
         ))
         print(json.dumps(rows[-1]), flush=True)
     base = next((r["loop_s"] for r in rows if r["method"] == "ddpg"), None)
-    print(f"\n{args.episodes} episodes, seed {args.seed}, one process, torch 1 thread; runs in {root}")
+    print(f"\n{args.episodes} episodes, seed {args.seed}, preset {args.preset}, one process, torch 1 thread; "
+          f"runs in {root}")
     print(f"{'method':>8} {'wall s':>8} {'x DDPG':>7} {'steps':>6} {'succ':>5} {'overl':>6} {'90% roll':>9}"
           f" {'90% eval':>9} {'final eval':>10}")
     for r in rows:
         ratio = f"{r['loop_s'] / base:.2f}" if base else "-"
         print(f"{r['method']:>8} {r['loop_s']:8.1f} {ratio:>7} {r['steps']:6d} {r['successes']:5d} {r['overloads']:6d}"
               f" {str(r['to_90_rolling'] or '-'):>9} {str(r['to_90_eval'] or '-'):>9} {str(r['final_eval']):>10}")
+    print("\nper env step [ms] (evaluations included in sim when --eval-every > 0)")
+    print(f"{'method':>8} {'sim':>6} {'mpc':>6} {'grad':>6} {'rest':>6} {'total':>6}")
+    for r in rows:
+        split = r["ms_per_step"]
+        total = 1e3 * r["loop_s"] / r["steps"]
+        known = sum(split.get(k, 0.0) for k in ("sim", "mpc", "grad"))
+        print(f"{r['method']:>8} " + " ".join(f"{split.get(k, 0.0):6.2f}" for k in ("sim", "mpc", "grad"))
+              + f" {total - known:6.2f} {total:6.2f}")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2))
 

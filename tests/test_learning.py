@@ -87,3 +87,26 @@ def test_paper_preset_reproduces_the_log_of_the_code_before_the_recipe(tmp_path,
     train(config, tmp_path / "run", plot=False)
     golden = Path(__file__).parent / "data" / f"paper-{method}-seed0-10ep.csv"
     assert (tmp_path / "run" / "episodes.csv").read_bytes() == golden.read_bytes()
+
+
+def test_the_run_delivers_its_best_evaluated_policy(tmp_path):
+    """keep_best_policy: policy.zip is the policy of the best periodic evaluation (latest among ties),
+    and evaluating it again on the same fixed starts gives that evaluation's success exactly."""
+    import json
+
+    from vcskill.agents import load_policy, train
+    from vcskill.agents.evaluation import evaluate_starts
+    from vcskill.env import PegInHoleEnv
+    from vcskill.rollout import evaluation_starts
+
+    config = TrainConfig(method="mge", episodes=6, mge_episodes=2, seed=1, eval_every=1, eval_starts=4,
+                         tensorboard=False)
+    result = train(config, tmp_path / "run", plot=False)
+    scores = [r.eval_success for r in result.records]
+    best = max(range(len(scores)), key=lambda i: (scores[i], i)) + 1
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["policy_episode"] == best and summary["policy_eval_success"] == scores[best - 1]
+    env, starts = PegInHoleEnv(config.task), evaluation_starts(config.task, 4)
+    for name, expected in (("policy.zip", scores[best - 1]), ("final_policy.zip", scores[-1])):
+        policy = load_policy(tmp_path / "run" / name)
+        assert np.mean([o.success for o in evaluate_starts(policy.act, env, starts)]) == expected, name

@@ -37,7 +37,7 @@ ON_OVERLOAD = ("recover", "continue")
 #: recipe). Fields not listed are the same in both.
 PRESETS: dict[str, dict] = {
     "paper": dict(actor_noise_scale=1.0, bc_weight=0.0, bc_self_imitation=False, symmetric_actor=False,
-                  n_step_returns=1),
+                  n_step_returns=1, keep_best_policy=False),
     "default": {},
 }
 MPC_SETTINGS = ("exploration", "paper")
@@ -94,6 +94,10 @@ class TrainConfig:
     """Mirror-equivariant actor ½(μ(s) + M μ(M s)) (x → −x, w → −w; DDPG/TD3; SAC ignores it)."""
     n_step_returns: int = 1
     """n of the critic's n-step return targets (1 = the paper's one-step TD target; not with ImR)."""
+    keep_best_policy: bool = True
+    """The run delivers (policy.zip) the policy of its best periodic evaluation on the training-range
+    starts (the latest among ties), not its last; the last is kept as final_policy.zip. Needs
+    eval_every > 0 (paper: the last policy)."""
 
     # --- MGE (Algorithm 1) ---
     mge_episodes: int = 10
@@ -169,7 +173,7 @@ class TrainConfig:
         _number(self, "actor_noise_scale", low=0.0)
         _number(self, "bc_weight", low=0.0)
         _number(self, "bc_mpc_share", low=0.0, high=1.0)
-        for name in ("bc_self_imitation", "symmetric_actor"):
+        for name in ("bc_self_imitation", "symmetric_actor", "keep_best_policy"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(name, f"must be true or false, got {getattr(self, name)!r}")
         if self.n_step_returns > 1 and self.mechanism == "imr":

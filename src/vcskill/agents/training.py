@@ -66,6 +66,7 @@ from vcskill.rollout import Step, evaluation_starts, rollout
 LOG_FILE = "episodes.csv"
 CURVE_FILE = "learning_curve.png"
 SUMMARY_FILE = "summary.json"
+FINAL_POLICY_FILE = "final_policy.zip"
 LPPR_FILE = "lppr_events.json"
 TENSORBOARD_DIR = "tensorboard"
 
@@ -175,6 +176,8 @@ class Trainer:
         self._eval_env: PegInHoleEnv | None = None
         self._eval_starts = evaluation_starts(config.task, config.eval_starts)
         self.model.vcskill_config = config.to_dict()
+        self.best: dict | None = state.get("best")
+        """The best periodic evaluation so far: episode, eval_success and the policy's weights."""
         self.demos: DemoBuffer | None = state.get("demos")
         """Demonstrations for the actor's cloning term (None without it); the learner samples them."""
         self.model.demo_buffer = self.demos
@@ -293,6 +296,10 @@ class Trainer:
             record.eval_return = float(np.mean([o.episode_return for o in outcomes]))
             row = learner_diagnostics(self, record, np.array(first_obs), discounted)
             self.diagnostics.write(row, self.model.logger)
+            if config.keep_best_policy and (self.best is None or record.eval_success >= self.best["eval_success"]):
+                # selected on the training-range starts (never on Table II's); the latest among ties
+                weights = {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
+                self.best = {"episode": record.episode, "eval_success": record.eval_success, "weights": weights}
         self.next_episode += 1
         self.records.append(record)
         self._log(record)
@@ -334,7 +341,7 @@ class Trainer:
         return dict(version=2, config=self.config.to_dict(), env=self.env, exploration=self.exploration,
                     noise_rng=self.noise_rng, records=self.records,
                     next_episode=self.next_episode, total_steps=self.total_steps, wall_time_s=self.wall_time_s,
-                    eval_time_s=self.eval_time_s, demos=self.demos)
+                    eval_time_s=self.eval_time_s, demos=self.demos, best=self.best)
 
     def checkpoint(self) -> Path:
         return ckpt.save_checkpoint(self.out_dir, self.next_episode, self.model, self.state())
@@ -389,6 +396,12 @@ class Trainer:
 
     def _finish(self, result: RunResult, plot: bool) -> None:
         config = self.config
+        if self.best is not None:
+            # the last policy stays available; the run delivers its best-evaluated one
+            atomic_write_with(self.out_dir / FINAL_POLICY_FILE, lambda tmp: self.model.save(tmp), suffix=".zip")
+            self.model.policy.load_state_dict(self.best["weights"])
+            result.extra["policy_episode"] = self.best["episode"]
+            result.extra["policy_eval_success"] = self.best["eval_success"]
         result.policy_path = self.save_policy()
         if plot:
             result.curve_path = self.out_dir / CURVE_FILE
@@ -405,6 +418,8 @@ class Trainer:
             "episodes_to_90_rolling": result.episodes_to_90_rolling,
             "episodes_to_90_eval": result.episodes_to_90_eval,
             "policy": POLICY_FILE, "log": LOG_FILE, "curve": CURVE_FILE if plot else None,
+            "policy_episode": self.best["episode"] if self.best else len(self.records),
+            "policy_eval_success": self.best["eval_success"] if self.best else None,
         }
         atomic_write_text(self.out_dir / SUMMARY_FILE, json.dumps(summary, indent=2) + "\n")
 

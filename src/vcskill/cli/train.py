@@ -112,7 +112,10 @@ def _report(result) -> None:
         print(f"  deterministic evaluation ({config.eval_starts} fixed starts): 90 % "
               f"{'at episode ' + str(ev) if ev else 'not reached'}{last}")
     if result.policy_path:
-        print(f"  policy:          {result.policy_path}")
+        best = result.extra.get("policy_episode")
+        chosen = (f" (the best evaluation: {result.extra['policy_eval_success']:.0%} after episode {best}; the last "
+                  f"policy is final_policy.zip)") if best is not None else ""
+        print(f"  policy:          {result.policy_path}{chosen}")
     print(f"  log:             {result.log_path}")
     if result.curve_path:
         print(f"  learning curve:  {result.curve_path}")
