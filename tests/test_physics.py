@@ -155,3 +155,37 @@ def test_reference_on_the_axis_start_rotates_the_peg_upright(angle):
     assert obs[2] == pytest.approx(-math.radians(angle), abs=1e-12)
     assert rollout(PegInHoleEnv(task), PurePushController(task), Start(angle, 0.2)).success
     assert not rollout(PegInHoleEnv(), PurePushController(TaskConfig()), Start(angle, 0.2)).success
+
+
+# A learned policy's episode from 3° (MGE, evaluation seed 3, a Table II start): with k_x ≈ k_w ≈ 0
+# its last step creeps for longer than the 2 s budget and used to end with "did not settle".
+_CREEPING_ACTIONS = [
+    [0.0, -0.999135494, 0.0, -0.996557951, -0.315619856, -0.9993487],
+    [0.0, -0.999979436, 0.0, -0.999838829, -0.20385924, -0.999983847],
+    [0.0208304729, -0.99998188, 0.205293268, -0.999853969, -0.181620494, -0.999985874],
+    [-0.0891197473, -0.999834299, -0.128907114, -0.999086499, -0.216676563, -0.999873519],
+    [-0.0191378705, -0.999648094, -0.0329668932, -0.998297691, -0.187724233, -0.999742508],
+    [-0.00344659016, -0.999767542, -0.00719231879, -0.998760998, -0.118390128, -0.99983114],
+    [-0.000181343406, -0.999856472, -0.00178986136, -0.999144018, -0.0271537919, -0.999896467],
+    [0.000500045717, -0.999916553, -0.000640772283, -0.999433994, 0.0857648477, -0.999940038],
+    [0.000428114086, -0.999956131, -0.000848822296, -0.999656975, 0.204507098, -0.999968767],
+    [0.000701960176, -0.999978185, -0.000387251377, -0.999800324, 0.330308855, -0.999984503],
+    [-0.100941859, -1.0, -0.946142435, -0.99999994, -0.230289608, -1.0],
+]
+
+
+def test_a_creeping_compliant_step_gets_its_rescue_budget():
+    """The step out of equilibrium at the end of its budget (residual 0.77 N > 0.5 N) continues for
+    settle_rescue_substeps and reaches equilibrium; without the rescue it is a simulation error."""
+    from vcskill.sim import PhysicsConfig
+
+    ends = {}
+    for rescue in (0, PhysicsConfig().settle_rescue_substeps):
+        env = PegInHoleEnv(physics=PhysicsConfig(settle_rescue_substeps=rescue))
+        env.reset(seed=0, options={"angle_deg": 3.0, "offset_mm": -0.254007290712871})
+        for action in np.array(_CREEPING_ACTIONS, dtype=np.float32):
+            _, _, terminated, truncated, info = env.step(action)
+        ends[rescue] = info
+    assert ends[0]["sim_error"] and ends[0]["residual"] > 0.5
+    rescued = ends[PhysicsConfig().settle_rescue_substeps]
+    assert rescued["sim_error"] is None and rescued["residual"] < 1e-3, rescued["residual"]

@@ -192,9 +192,23 @@ def table2(runs: dict[str, list[dict]], out: Path, baselines: dict[str, list[dic
     fig.colorbar(im, ax=ax, fraction=0.03)
     fig.tight_layout()
     _save(fig, out / "table2.png")
+    signs = _sign_table(runs, baselines or {})
     atomic_write_text(out / "table2.md", "# Table II — success rate against the initial angle error\n\n"
-                                   "![Table II](table2.png)\n\n" + text)
-    return {"rows": rows, "markdown": text}
+                                   "![Table II](table2.png)\n\n" + text + "\n" + signs)
+    return {"rows": rows, "markdown": text + "\n" + signs}
+
+
+def _sign_table(runs: dict[str, list[dict]], baselines: dict[str, list[dict]]) -> str:
+    """Success at +θ and at −θ separately (each trial is half of a mirror pair), per method."""
+    lines = ["**By sign of the tilt** (+θ / −θ; 0° has both halves of its pairs in each cell)\n",
+             "| method | " + " | ".join(f"{a}°" for a in ANGLES_DEG) + " |", "|---|" + "---|" * len(ANGLES_DEG)]
+    sources = [(_label(m), [t for r in results for t in r["table2"]]) for m, results in runs.items()]
+    for name, trials in sources + list(baselines.items()):
+        plus = _rates([t for t in trials if t["angle_deg"] > 0 or (t["angle_deg"] == 0 and t["offset_mm"] >= 0)])
+        minus = _rates([t for t in trials if t["angle_deg"] < 0 or (t["angle_deg"] == 0 and t["offset_mm"] < 0)])
+        cells = " | ".join(f"{fmt(plus.get(f'{a}°'), 1)} / {fmt(minus.get(f'{a}°'), 1)}" for a in ANGLES_DEG)
+        lines.append(f"| {name} | {cells} |")
+    return "\n".join(lines) + "\n"
 
 
 def _rates(trials: list[dict]) -> dict:

@@ -52,6 +52,10 @@ class PhysicsConfig:
     and settles it; the quasi-static equilibrium does not depend on the step (docs/task.md)."""
     settle_refine_factor: int = 2
     """Divisor of the timestep for the rest of such a step (its budget is counted in simulated time)."""
+    settle_rescue_substeps: int = 4000
+    """Fine substeps a step may add after its budget when it is still out of equilibrium (residual
+    above settle_residual_tol), which would otherwise end the episode with a simulation error: a
+    peg with k_x ≈ k_w ≈ 0 creeps for longer than 2 s (learned policies at 2–9°, docs/task.md)."""
     settle_residual_tol: float = 0.5
     """A step that hits the cap is still accepted when its equilibrium residual is below this
     [N or N·m] (slow stick-slip creep); above it the step "does not settle" (sim_error)."""

@@ -121,6 +121,10 @@ class StiffnessRobot:
         """f = K (x_d − x): the wrench the robot's spring exerts on the peg (DESIGN.md sign)."""
         return self.stiffness * (self.reference - self.pose)
 
+    def _residual(self) -> float:
+        """|K (x_d − x) + contact wrench|_∞: ≈ 0 in quasi-static equilibrium."""
+        return float(np.max(np.abs(self.data.qfrc_actuator[:3] + self.contact_wrench())))
+
     def contact_wrench(self) -> np.ndarray:
         """Summed contact wrench on the peg in joint coordinates (x, y, w about the hinge)."""
         return self.data.qfrc_constraint[:3].copy()
@@ -142,7 +146,8 @@ class StiffnessRobot:
         substeps, settled, diverged = 0, False, False
         # the budget in fine substeps: a base substep costs settle_refine_factor, a fine one 1
         budget, cost, spent = p.settle_max_substeps * p.settle_refine_factor, p.settle_refine_factor, 0
-        while spent < budget:
+        limit = budget
+        while spent < limit:
             if cost > 1 and substeps >= p.settle_refine_after:
                 # not settled yet: a chattering contact settles at a finer step (PhysicsConfig)
                 self.model.opt.timestep, cost = p.timestep / p.settle_refine_factor, 1
@@ -159,6 +164,9 @@ class StiffnessRobot:
                 if np.all(np.abs(self.data.act[:3] - self.reference) < 1e-3 * self._speed_tol):
                     settled = True
                     break
+            if spent >= limit == budget and self._residual() > p.settle_residual_tol:
+                # out of budget and out of equilibrium, which would fail the step: a last extension
+                limit = budget + p.settle_rescue_substeps
         self.model.opt.timestep = p.timestep
         wrench = self.sensed_wrench()
         if diverged:
@@ -176,7 +184,7 @@ class StiffnessRobot:
             settled=settled,
             diverged=False,
             substeps=substeps,
-            residual=float(np.max(np.abs(actuator + contact))),
+            residual=float(np.max(np.abs(actuator + contact))),  # as _residual()
             penetration=self.penetration(),
             contact_wrench=contact,
         )
