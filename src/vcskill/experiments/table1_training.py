@@ -83,13 +83,14 @@ def collect_training_run(method: str, seed: int, episodes: int = 110, cache: Pat
                                   [str(s) for s in data["sources"]])
     import torch
 
-    from vcskill.agents.config import TrainConfig
+    from vcskill.agents.config import PRESETS, TrainConfig
     from vcskill.agents.training import train
 
     torch.set_num_threads(1)
     fields = {key: value for key, value in overrides.items() if not isinstance(value, TaskConfig)}
-    config = TrainConfig.from_dict({"tensorboard": False, "checkpoint_every": episodes + 1, **fields,
-                                    "method": method, "seed": seed, "episodes": episodes})
+    # the paper's Table I data came from its own training runs: the paper preset's learner
+    config = TrainConfig.from_dict({"tensorboard": False, "checkpoint_every": episodes + 1, **PRESETS["paper"],
+                                    **fields, "method": method, "seed": seed, "episodes": episodes})
     if isinstance(overrides.get("task"), TaskConfig):
         config = config.replace(task=overrides["task"])
     chunks: list[dict] = []
