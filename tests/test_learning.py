@@ -110,3 +110,32 @@ def test_the_run_delivers_its_best_evaluated_policy(tmp_path):
     for name, expected in (("policy.zip", scores[best - 1]), ("final_policy.zip", scores[-1])):
         policy = load_policy(tmp_path / "run" / name)
         assert np.mean([o.success for o in evaluate_starts(policy.act, env, starts)]) == expected, name
+
+
+def test_consolidation_cuts_the_actor_rate_once_when_learned(tmp_path):
+    """consolidate_lr_factor: the first evaluation at ≥ 0.9 multiplies the actor's rate, once."""
+    import dataclasses
+
+    from vcskill.agents.training import Trainer
+    from vcskill.rollout import Ending
+    from vcskill.task import TaskConfig
+
+    config = TrainConfig(method="ddpg", episodes=4, eval_every=1, eval_starts=1, consolidate_lr_factor=0.1,
+                         tensorboard=False, task=TaskConfig(max_steps=5))
+    trainer = Trainer.fresh(config, tmp_path)
+    real, verdicts = trainer.evaluate, iter([Ending.TIME_OUT, Ending.SUCCESS, Ending.SUCCESS, Ending.SUCCESS])
+
+    def evaluate(with_returns=False):
+        outcomes, first, returns = real(with_returns=True)
+        ending = next(verdicts)
+        return [dataclasses.replace(o, ending=ending) for o in outcomes], first, returns
+
+    trainer.evaluate = evaluate
+    rates = []
+    for _ in range(4):
+        trainer.run_episode()
+        rates.append(trainer.model.actor_learning_rate)
+    assert rates == pytest.approx([3e-4, 3e-5, 3e-5, 3e-5])
+    group = trainer.model.actor.optimizer.param_groups[0]
+    trainer.model.train(gradient_steps=1, batch_size=4)
+    assert group["lr"] == pytest.approx(3e-5) and trainer.model.critic.optimizer.param_groups[0]["lr"] == 1e-4

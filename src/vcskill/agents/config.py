@@ -37,7 +37,7 @@ ON_OVERLOAD = ("recover", "continue")
 #: recipe). Fields not listed are the same in both.
 PRESETS: dict[str, dict] = {
     "paper": dict(actor_noise_scale=1.0, bc_weight=0.0, bc_self_imitation=False, symmetric_actor=False,
-                  n_step_returns=1, keep_best_policy=False),
+                  n_step_returns=1, keep_best_policy=False, consolidate_lr_factor=1.0),
     "default": {},
 }
 MPC_SETTINGS = ("exploration", "paper")
@@ -94,6 +94,10 @@ class TrainConfig:
     """Mirror-equivariant actor ½(μ(s) + M μ(M s)) (x → −x, w → −w; DDPG/TD3; SAC ignores it)."""
     n_step_returns: int = 1
     """n of the critic's n-step return targets (1 = the paper's one-step TD target; not with ImR)."""
+    consolidate_lr_factor: float = 0.0
+    """Once a periodic evaluation first reaches 0.9, the actor's learning rate is multiplied by
+    this: 0 (default) freezes the actor that has learned the skill (the critic keeps learning);
+    1 = never (the paper's constant rate)."""
     keep_best_policy: bool = True
     """The run delivers (policy.zip) the policy of its best periodic evaluation on the training-range
     starts (the latest among ties), not its last; the last is kept as final_policy.zip. Needs
@@ -172,6 +176,7 @@ class TrainConfig:
         _number(self, "noise_sigma", low=0.0)
         _number(self, "actor_noise_scale", low=0.0)
         _number(self, "bc_weight", low=0.0)
+        _number(self, "consolidate_lr_factor", low=0.0, high=1.0)
         _number(self, "bc_mpc_share", low=0.0, high=1.0)
         for name in ("bc_self_imitation", "symmetric_actor", "keep_best_policy"):
             if not isinstance(getattr(self, name), bool):

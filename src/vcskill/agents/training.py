@@ -176,6 +176,8 @@ class Trainer:
         self._eval_env: PegInHoleEnv | None = None
         self._eval_starts = evaluation_starts(config.task, config.eval_starts)
         self.model.vcskill_config = config.to_dict()
+        self.consolidated: bool = state.get("consolidated", False)
+        """Whether the actor's learning rate has been cut (consolidate_lr_factor)."""
         self.best: dict | None = state.get("best")
         """The best periodic evaluation so far: episode, eval_success and the policy's weights."""
         self.demos: DemoBuffer | None = state.get("demos")
@@ -296,6 +298,9 @@ class Trainer:
             record.eval_return = float(np.mean([o.episode_return for o in outcomes]))
             row = learner_diagnostics(self, record, np.array(first_obs), discounted)
             self.diagnostics.write(row, self.model.logger)
+            if config.consolidate_lr_factor < 1 and record.eval_success >= 0.9 and not self.consolidated:
+                model.actor_learning_rate *= config.consolidate_lr_factor  # learned: move the actor slower
+                self.consolidated = True
             if config.keep_best_policy and (self.best is None or record.eval_success >= self.best["eval_success"]):
                 # selected on the training-range starts (never on Table II's); the latest among ties
                 weights = {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
@@ -341,7 +346,7 @@ class Trainer:
         return dict(version=2, config=self.config.to_dict(), env=self.env, exploration=self.exploration,
                     noise_rng=self.noise_rng, records=self.records,
                     next_episode=self.next_episode, total_steps=self.total_steps, wall_time_s=self.wall_time_s,
-                    eval_time_s=self.eval_time_s, demos=self.demos, best=self.best)
+                    eval_time_s=self.eval_time_s, demos=self.demos, best=self.best, consolidated=self.consolidated)
 
     def checkpoint(self) -> Path:
         return ckpt.save_checkpoint(self.out_dir, self.next_episode, self.model, self.state())

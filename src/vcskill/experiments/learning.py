@@ -39,6 +39,7 @@ METHOD_LABELS = {
     "mge-no-si": "DDPG-MGE − self-imitation",
     "mge-no-sym": "DDPG-MGE − symmetric actor",
     "mge-noise-0.2": "DDPG-MGE, actor σ 0.2",
+    "mge-no-freeze": "DDPG-MGE − actor freeze",
 }
 #: Sweep names that are a method plus TrainConfig overrides (not in the paper: our variants).
 VARIANTS = {"mge-warm": ("mge", {"mge_warmup_steps": 3000}), "imr-x": ("imr", {"imr_model": "exploration"}),
@@ -46,7 +47,8 @@ VARIANTS = {"mge-warm": ("mge", {"mge_warmup_steps": 3000}), "imr-x": ("imr", {"
             **{f"{m}-paper": (m, PRESETS["paper"]) for m in ("mge", "ddpg", "imr", "td3", "sac")},
             # the default recipe with one of its departures from the paper turned off (docs/results.md)
             "mge-no-bc": ("mge", {"bc_weight": 0.0}), "mge-no-si": ("mge", {"bc_self_imitation": False}),
-            "mge-no-sym": ("mge", {"symmetric_actor": False}), "mge-noise-0.2": ("mge", {"actor_noise_scale": 1.0})}
+            "mge-no-sym": ("mge", {"symmetric_actor": False}), "mge-noise-0.2": ("mge", {"actor_noise_scale": 1.0}),
+            "mge-no-freeze": ("mge", {"consolidate_lr_factor": 1.0})}
 
 
 def _trainer(params: dict, run_dir: Path):
