@@ -125,8 +125,8 @@ def test_consolidation_cuts_the_actor_rate_once_when_learned(tmp_path):
     trainer = Trainer.fresh(config, tmp_path)
     real, verdicts = trainer.evaluate, iter([Ending.TIME_OUT, Ending.SUCCESS, Ending.SUCCESS, Ending.SUCCESS])
 
-    def evaluate(with_returns=False):
-        outcomes, first, returns = real(with_returns=True)
+    def evaluate():
+        outcomes, first, returns = real()
         ending = next(verdicts)
         return [dataclasses.replace(o, ending=ending) for o in outcomes], first, returns
 

@@ -114,7 +114,7 @@ class TrainConfig:
     mpc_horizon: int = 1
     """H of the iLQG MPC (paper: one step)."""
     mpc_settings: str = "exploration"
-    """'exploration': the planner of ``vcskill.planning.exploration_mpc`` (stiffness floor, trust
+    """'exploration': the planner of ``vcskill.agents.mge.exploration_mpc`` (stiffness floor, trust
     region, eq. (6) energy term; docs/planning.md); 'paper': the bare cost −r of eq. (10, 11) with
     the stiffness floor ``mpc_min_stiffness`` (0 = the paper's box)."""
     model_eta_online: bool = False
@@ -240,9 +240,7 @@ class TrainConfig:
     @classmethod
     def from_preset(cls, preset: str = "default", **changes) -> TrainConfig:
         """The config of a preset ('paper' or 'default', see PRESETS) with some fields changed."""
-        if preset not in PRESETS:
-            raise ConfigError("preset", f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
-        return cls(**{**PRESETS[preset], **changes})
+        return cls(**{**preset_fields(preset), **changes})
 
     def replace(self, **changes) -> TrainConfig:
         """A validated copy with some fields changed."""
@@ -291,12 +289,21 @@ class TrainConfig:
         return "\n".join(lines) + "\n"
 
     @classmethod
-    def from_toml(cls, text: str, source: str = "<config>") -> TrainConfig:
+    def from_toml(cls, text: str, source: str = "<config>", preset: str = "default") -> TrainConfig:
+        """Fields of the TOML document over those of ``preset`` (PRESETS) over the defaults."""
+        fields = preset_fields(preset)
         try:
             document = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError("config", f"{source} is not valid TOML: {exc}") from None
-        return cls.from_dict(document)
+        return cls.from_dict({**fields, **document})
+
+
+def preset_fields(preset: str) -> dict:
+    """The TrainConfig fields ``preset`` sets (PRESETS); ConfigError for an unknown name."""
+    if preset not in PRESETS:
+        raise ConfigError("preset", f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
+    return PRESETS[preset]
 
 
 def load_config(path: str | Path, preset: str | None = None, **overrides) -> TrainConfig:
@@ -309,16 +316,7 @@ def load_config(path: str | Path, preset: str | None = None, **overrides) -> Tra
         raise FileNotFoundError(f"config file {path} does not exist") from None
     except UnicodeDecodeError:
         raise ConfigError("config", f"{path} is not a text file") from None
-    if preset is not None:
-        if preset not in PRESETS:
-            raise ConfigError("preset", f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
-        try:
-            document = {**PRESETS[preset], **tomllib.loads(text)}
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError("config", f"{path} is not valid TOML: {exc}") from None
-        config = TrainConfig.from_dict(document)
-    else:
-        config = TrainConfig.from_toml(text, source=str(path))
+    config = TrainConfig.from_toml(text, source=str(path), preset=preset or "default")
     changes = {k: v for k, v in overrides.items() if v is not None}
     return config.replace(**changes) if changes else config
 

@@ -176,8 +176,6 @@ class Trainer:
         self._eval_env: PegInHoleEnv | None = None
         self._eval_starts = evaluation_starts(config.task, config.eval_starts)
         self.model.vcskill_config = config.to_dict()
-        self.consolidated: bool = state.get("consolidated", False)
-        """Whether the actor's learning rate has been cut (consolidate_lr_factor)."""
         self.best: dict | None = state.get("best")
         """The best periodic evaluation so far: episode, eval_success and the policy's weights."""
         self.demos: DemoBuffer | None = state.get("demos")
@@ -292,15 +290,15 @@ class Trainer:
         )
         if config.eval_every and (episode + 1) % config.eval_every == 0:
             started = time.perf_counter()
-            outcomes, first_obs, discounted = self.evaluate(with_returns=True)
+            outcomes, first_obs, discounted = self.evaluate()
             self.eval_time_s += time.perf_counter() - started
             record.eval_success = sum(o.success for o in outcomes) / len(outcomes)
             record.eval_return = float(np.mean([o.episode_return for o in outcomes]))
             row = learner_diagnostics(self, record, np.array(first_obs), discounted)
             self.diagnostics.write(row, self.model.logger)
-            if config.consolidate_lr_factor < 1 and record.eval_success >= 0.9 and not self.consolidated:
+            consolidated = model.actor_learning_rate != config.actor_learning_rate  # cut once already
+            if config.consolidate_lr_factor < 1 and record.eval_success >= 0.9 and not consolidated:
                 model.actor_learning_rate *= config.consolidate_lr_factor  # learned: move the actor slower
-                self.consolidated = True
             if config.keep_best_policy and (self.best is None or record.eval_success >= self.best["eval_success"]):
                 # selected on the training-range starts (never on Table II's); the latest among ties
                 weights = {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
@@ -310,15 +308,11 @@ class Trainer:
         self._log(record)
         return record
 
-    def evaluate(self, with_returns: bool = False):
-        """Deterministic episodes on the fixed starts (own env: training is not disturbed).
-
-        with_returns: also the first observation and the discounted return of each episode,
-        (outcomes, first observations, discounted returns), for the Q diagnostics."""
+    def evaluate(self):
+        """Deterministic episodes on the fixed starts (own env: training is not disturbed):
+        (outcomes, first observations, discounted returns), the last two for the Q diagnostics."""
         if self._eval_env is None:
             self._eval_env = PegInHoleEnv(self.config.task, on_overload="recover")
-        if not with_returns:
-            return evaluate_starts(self.deterministic_policy, self._eval_env, self._eval_starts)
         steps: list[list[Step]] = []
         outcomes = evaluate_starts(self.deterministic_policy, self._eval_env, self._eval_starts,
                                    on_step=lambda step: (steps.append([]) if step.t == 0 else None,
@@ -346,7 +340,7 @@ class Trainer:
         return dict(version=2, config=self.config.to_dict(), env=self.env, exploration=self.exploration,
                     noise_rng=self.noise_rng, records=self.records,
                     next_episode=self.next_episode, total_steps=self.total_steps, wall_time_s=self.wall_time_s,
-                    eval_time_s=self.eval_time_s, demos=self.demos, best=self.best, consolidated=self.consolidated)
+                    eval_time_s=self.eval_time_s, demos=self.demos, best=self.best)
 
     def checkpoint(self) -> Path:
         return ckpt.save_checkpoint(self.out_dir, self.next_episode, self.model, self.state())

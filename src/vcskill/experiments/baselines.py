@@ -18,8 +18,20 @@ from vcskill.env import start_height
 from vcskill.task import TaskConfig, normalize_action
 
 
+class _Scripted:
+    """A controller scripted in physical units: ``act`` is its ``physical_action`` normalized."""
+
+    task: TaskConfig
+
+    def physical_action(self, obs: np.ndarray, info: dict) -> np.ndarray:
+        raise NotImplementedError
+
+    def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
+        return normalize_action(self.physical_action(obs, info), self.task).astype(np.float32)
+
+
 @dataclass
-class PurePushController:
+class PurePushController(_Scripted):
     """Constant stiffness, constant downward reference increment: the RCC-like strategy the paper
     contrasts with (§I). Uses nothing but time."""
 
@@ -35,12 +47,9 @@ class PurePushController:
     def physical_action(self, obs: np.ndarray, info: dict) -> np.ndarray:
         return np.array([0.0, -self.step_mm * 1e-3, 0.0, *self.stiffness])
 
-    def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
-        return normalize_action(self.physical_action(obs, info), self.task).astype(np.float32)
-
 
 @dataclass
-class RecoveryHeuristic:
+class RecoveryHeuristic(_Scripted):
     """Lift-and-rotate: lift until the peg is clear of the mouth, rotate the reference upright
     with a stiff k_w, then push with a soft k_w; lift and rotate again when the peg is tilted.
 
@@ -59,9 +68,6 @@ class RecoveryHeuristic:
 
     def __post_init__(self):
         self.reset()
-
-    def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
-        return normalize_action(self.physical_action(obs, info), self.task).astype(np.float32)
 
     def physical_action(self, obs: np.ndarray, info: dict) -> np.ndarray:
         t = self.task

@@ -146,17 +146,24 @@ def online_errors(episodes: list[Episode], factories: dict[str, Callable]) -> tu
     return np.linalg.norm(residuals, axis=2), steps
 
 
-def controller_markdown(errors: np.ndarray, names: list[str], episodes: list[Episode]) -> str:
-    """Mean error by the exploring controller that produced the tuples: where each model is good."""
+def source_markdown(errors: np.ndarray, names: list[str], episodes: list[Episode], title: str,
+                    order: tuple[str, ...] | None = None) -> str:
+    """Mean error of each model by the controller that produced the tuples (``Episode.controller``),
+    in ``order`` (default: sorted)."""
     kinds = np.concatenate([[e.controller] * len(e.s) for e in episodes])
-    present = [k for k in ("heuristic", "push", "random") if np.any(kinds == k)]
-    lines = ["**Mean error by exploring controller** (push: constant stiffness, mostly in contact; "
-             "heuristic: lift, rotate in free space, push; random: uniform actions)", "",
-             "| model | " + " | ".join(f"{k} ({int(np.sum(kinds == k))})" for k in present) + " |",
+    present = [k for k in order if np.any(kinds == k)] if order else sorted(set(kinds))
+    lines = [title, "", "| model | " + " | ".join(f"{k} ({int(np.sum(kinds == k))})" for k in present) + " |",
              "|---|" + "---|" * len(present)]
     for j, name in enumerate(names):
         lines.append(f"| {name} | " + " | ".join(f"{errors[kinds == k, j].mean():.4f}" for k in present) + " |")
     return "\n".join(lines) + "\n"
+
+
+def controller_markdown(errors: np.ndarray, names: list[str], episodes: list[Episode]) -> str:
+    """Mean error by the exploring controller that produced the tuples: where each model is good."""
+    return source_markdown(errors, names, episodes, "**Mean error by exploring controller** (push: constant "
+                           "stiffness, mostly in contact; heuristic: lift, rotate in free space, push; random: "
+                           "uniform actions)", order=("heuristic", "push", "random"))
 
 
 def component_markdown(residuals: np.ndarray, names: list[str]) -> str:

@@ -32,6 +32,7 @@ from vcskill.experiments.table1 import (
     markdown_table,
     model_factories,
     online_residuals,
+    source_markdown,
     summarize,
     winning_rates,
     write_csv,
@@ -181,18 +182,6 @@ def dof_markdown(residuals: np.ndarray, names: list[str]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def source_markdown(errors: np.ndarray, names: list[str], episodes: list[Episode]) -> str:
-    """Mean error by the run and actor that produced the tuples (MGE's MPC episodes, its actor, DDPG)."""
-    kinds = np.concatenate([[e.controller] * len(e.s) for e in episodes])
-    present = sorted(set(kinds))
-    lines = ["**Mean error by source of the tuples**", "",
-             "| model | " + " | ".join(f"{k} ({int(np.sum(kinds == k))})" for k in present) + " |",
-             "|---|" + "---|" * len(present)]
-    for j, name in enumerate(names):
-        lines.append(f"| {name} | " + " | ".join(f"{errors[kinds == k, j].mean():.4f}" for k in present) + " |")
-    return "\n".join(lines) + "\n"
-
-
 def eta_markdown(eta_hat: np.ndarray, modes: np.ndarray, u: np.ndarray, dx: np.ndarray) -> str:
     """η̂ by contact mode (mean per DOF) beside the pooled realized/commanded ratio 1 − Σ uΔx/Σ u²."""
     lines = ["**η̂ online by contact mode** (mean of the estimate in force per tuple; in brackets the "
@@ -257,7 +246,7 @@ def run_table1_training(out: Path, methods=("mge", "ddpg"), seed: int = 0, episo
         component_markdown(residuals, names),
         dof_markdown(residuals, names),
         mode_markdown(errors, residuals, names, modes),
-        source_markdown(errors, names, data),
+        source_markdown(errors, names, data, "**Mean error by source of the tuples**"),
         eta_markdown(result["eta_hat"], modes, result["u"], result["dx"]),
     ]
     atomic_write_text(out / "table1_training.md", "\n".join(text))

@@ -28,7 +28,7 @@ import numpy as np
 
 from vcskill.models.linear import as_vector, check_count, check_nonneg
 from vcskill.models.prior import SpringPrior
-from vcskill.task import ACT_DIM, OBS_DIM, TaskConfig
+from vcskill.task import ACT_DIM, OBS_DIM, TaskConfig, denormalize_action, denormalize_obs
 
 _E, _DX = slice(0, 3), slice(9, 12)  # blocks of eq. (8)
 
@@ -59,8 +59,7 @@ class ClampingEstimator:
         self.eta0 = eta0
         self.window = check_count(window, "window")
         self.strength = check_nonneg(strength, "strength")
-        self._S_e = task.obs_scale[_E]
-        self._S_dx = task.obs_scale[_DX]
+        self.task = task
         self._step = task.step_limit
         self._u = np.zeros((self.window, 3))
         self._dx = np.zeros((self.window, 3))
@@ -71,17 +70,15 @@ class ClampingEstimator:
     @staticmethod
     def commanded_realized(task: TaskConfig, s, a, s_next) -> tuple[np.ndarray, np.ndarray]:
         """(u, Δx') in SI units (..., 3): commanded motion e_t + Δx_d,t and realized motion Δx_{t+1}."""
-        s, a, s_next = (np.asarray(v, dtype=float) for v in (s, a, s_next))
-        u = s[..., _E] * task.obs_scale[_E] + a[..., :3] * task.step_limit  # e_t + Δx_d,t (eq. 13)
-        return u, s_next[..., _DX] * task.obs_scale[_DX]
+        u = denormalize_obs(s, task)[..., _E] + denormalize_action(a, task)[..., :3]  # e_t + Δx_d,t (eq. 13)
+        return u, denormalize_obs(s_next, task)[..., _DX]
 
     def update(self, s, a, s_next) -> np.ndarray:
         """Add one transition to the window; return the new η̂ (3,)."""
         s = as_vector(s, OBS_DIM, "s")
         a = as_vector(a, ACT_DIM, "a")
         s_next = as_vector(s_next, OBS_DIM, "s_next")
-        self._u[self._head] = s[_E] * self._S_e + a[:3] * self._step
-        self._dx[self._head] = s_next[_DX] * self._S_dx
+        self._u[self._head], self._dx[self._head] = self.commanded_realized(self.task, s, a, s_next)
         self._head = (self._head + 1) % self.window
         self._count = min(self._count + 1, self.window)
         self.eta = self.estimate()

@@ -89,11 +89,8 @@ class StiffnessRobot:
         """Put the peg at rest at ``pose`` with the reference on it (zero force)."""
         mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[:3] = pose
-        self.data.act[:3] = pose
-        self.data.ctrl[:3] = pose
-        self.reference = np.array(pose, dtype=float)
         self._set_stiffness(np.asarray(stiffness, dtype=float))
-        mujoco.mj_forward(self.model, self.data)
+        self.set_reference(pose)
 
     def set_reference(self, reference: np.ndarray) -> None:
         """Move x_d to ``reference`` without simulating (the peg stays; the spring now pulls)."""
@@ -104,10 +101,7 @@ class StiffnessRobot:
 
     def hold(self) -> None:
         """x_d ← x: the reference jumps to the pose (what a watchdog does); the force drops to 0."""
-        self.reference = self.pose
-        self.data.ctrl[:3] = self.reference
-        self.data.act[:3] = self.reference
-        mujoco.mj_forward(self.model, self.data)
+        self.set_reference(self.pose)
 
     def _set_stiffness(self, stiffness: np.ndarray) -> None:
         self.stiffness = stiffness.copy()
@@ -175,8 +169,6 @@ class StiffnessRobot:
                 diverged=True, substeps=substeps, residual=np.inf, penetration=0.0,
                 contact_wrench=np.zeros(3),
             )
-        contact = self.contact_wrench()
-        actuator = self.data.qfrc_actuator[:3]
         return SettleResult(
             pose=self.pose,
             wrench=wrench,
@@ -184,7 +176,7 @@ class StiffnessRobot:
             settled=settled,
             diverged=False,
             substeps=substeps,
-            residual=float(np.max(np.abs(actuator + contact))),  # as _residual()
+            residual=self._residual(),
             penetration=self.penetration(),
-            contact_wrench=contact,
+            contact_wrench=self.contact_wrench(),
         )
