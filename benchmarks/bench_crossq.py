@@ -84,9 +84,9 @@ def main(argv=None) -> int:
         results.append(r)
         print(f"{seed:>4} {str(r['episodes_to_90']):>8} {r['final']:>6.2f} {r['steps']:>6} {r['wall_time_s']:>7.0f}  "
               + " ".join(f"{a:+g}:{s:.1f}" for a, s in r["signed_success"].items()), flush=True)
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(results, f, indent=1)
+        if args.json:  # after every seed: an interrupted study keeps what it measured
+            with open(args.json, "w") as f:
+                json.dump(results, f, indent=1)
     return 0
 
 

@@ -3,7 +3,7 @@
     PYTHONPATH=src python benchmarks/bench_learning.py --variants paper,bc --seeds 100-103 [--workers 2]
 
 Per variant: episodes to deterministic ≥ 90 % per seed (median, reached n/N), final success (ep 110),
-min over the last 4 evaluations, ±θ success (θ = 0…3°, 5 offsets each; worst |s(+θ)−s(−θ)|, seeds
+min over the last 4 evaluations, ±θ success (θ = 0…a° over the training range a, 5 offsets each; worst |s(+θ)−s(−θ)|, seeds
 with 1.0 at every θ ∈ −3…3°), actor saturation, Q(s0) vs MC return, wall time per run.
 Never run seeds 0–9 here: they are the evaluation seeds.
 """
@@ -31,7 +31,6 @@ VARIANTS: dict[str, dict] = {
     "bc-si": dict(BC, bc_self_imitation=True),
     "default": {},  # TrainConfig's defaults
 }
-ANGLES = (-3, -2, -1, 0, 1, 2, 3)
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -56,15 +55,16 @@ def run_one(job):
     overrides = dict(overrides)
     method = overrides.pop("method", method)  # a variant may name its own method (e.g. mge-td3)
     out = Path(root) / f"{name}-s{seed}"
-    config = TrainConfig(method=method, episodes=episodes, seed=seed, eval_every=5, tensorboard=False,
-                         checkpoint_every=1000, **overrides)
+    config = TrainConfig.from_dict(dict(method=method, episodes=episodes, seed=seed, eval_every=5, tensorboard=False,
+                                        checkpoint_every=1000, **overrides))
     started = time.perf_counter()
     result = train(config, out, plot=False)
     wall = time.perf_counter() - started
     evals = [(r.episode, r.eval_success) for r in result.records if r.eval_success is not None]
     policy = load_policy(out)
-    # magnitudes 0…3°, each at +θ and −θ (mirror pairs)
-    angles = {s.angle_deg: s.success_rate for s in evaluate_angles(policy.act, config.task, [0, 1, 2, 3], trials=5)}
+    # magnitudes 0…a° over the training range a, each at +θ and −θ (mirror pairs)
+    magnitudes = range(int(config.task.train_angle_range_deg) + 1)
+    angles = {s.angle_deg: s.success_rate for s in evaluate_angles(policy.act, config.task, magnitudes, trials=5)}
     with open(out / "diagnostics.csv", newline="") as f:  # the run's own, at its last evaluation
         last = list(csv.DictReader(f))[-1]
     sat = [float(last[f"saturated_{n}"]) for n in ("dx_d", "dy_d", "dw_d", "k_x", "k_y", "k_w")]
@@ -78,7 +78,7 @@ def summarize(rows, episodes):
     for r in rows:
         by.setdefault(r["name"], []).append(r)
     lines = ["| change | seeds | ep to 90 % (per seed) | median | reached | final | min last 4 | ±θ max gap | "
-             "1.0 on ±3° | Q(s0)/MC | saturated dims | wall s |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "1.0 on ±range | Q(s0)/MC | saturated dims | wall s |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, rs in by.items():
         rs.sort(key=lambda r: r["seed"])
         to90 = [r["to90"] for r in rs]
@@ -86,7 +86,7 @@ def summarize(rows, episodes):
         med = statistics.median([t if t is not None else 10**6 for t in to90])
         final = np.mean([r["evals"][-1][1] for r in rs])
         minlast = np.mean([min(e for _, e in r["evals"][-4:]) for r in rs])
-        gaps = [max(abs(r["angles"][float(t)] - r["angles"][float(-t)]) for t in (1, 2, 3)) for r in rs]
+        gaps = [max(abs(r["angles"][t] - r["angles"][-t]) for t in r["angles"] if t > 0) for r in rs]
         full = sum(all(v == 1.0 for v in r["angles"].values()) for r in rs)
         q = np.mean([r["q0"] for r in rs if r["q0"] is not None] or [np.nan])
         mc = np.mean([r["mc"] for r in rs if r["mc"] is not None] or [np.nan])
@@ -133,13 +133,14 @@ def main(argv=None):
     root = Path(args.out) / time.strftime("%H%M%S")
     jobs = [(v, VARIANTS[v], s, args.episodes, str(root), args.method) for s in seeds for v in args.variants.split(",")]
     rows = []
+    root.mkdir(parents=True, exist_ok=True)
     with mp.get_context("spawn").Pool(args.workers) as pool:
         for row in pool.imap_unordered(run_one, jobs):
             rows.append(row)
+            (root / "rows.json").write_text(json.dumps(rows, default=str))  # after every run: nothing lost
             curve = " ".join(f"{e:.1f}" for _, e in row["evals"])
             print(f"{row['name']:>12} s{row['seed']} to90={row['to90']} wall={row['wall']:.0f}s "
-                  f"angles={[row['angles'][a] for a in ANGLES]} evals: {curve}", flush=True)
-    (root / "rows.json").write_text(json.dumps(rows, default=str))
+                  f"angles={[row['angles'][a] for a in sorted(row['angles'])]} evals: {curve}", flush=True)
     print(summarize(rows, args.episodes))
     for v in args.variants.split(","):
         print(v, VARIANTS[v])

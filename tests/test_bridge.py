@@ -700,6 +700,8 @@ def test_client_argument_errors(server):
     assert parse_robot_url("tcp://[::1]:7000") == ("::1", 7000)
     with pytest.raises(ValueError, match="max_steps"):
         RemotePegInHoleEnv(server.url, task=TaskConfig(max_steps=7))
+    with pytest.raises(ValueError, match="observe_tilt"):  # the wire carries observation (8) only
+        RemotePegInHoleEnv(server.url, task=TaskConfig(observe_tilt=True))
     assert not server.has_learner  # a refused construction does not keep the robot's learner slot
     with pytest.raises(ValueError, match="continue"):
         RemotePegInHoleEnv(server.url, on_overload="continue")

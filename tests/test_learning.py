@@ -112,8 +112,13 @@ def test_the_run_delivers_its_best_evaluated_policy(tmp_path):
         assert np.mean([o.success for o in evaluate_starts(policy.act, env, starts)]) == expected, name
 
 
-def test_consolidation_cuts_the_actor_rate_once_when_learned(tmp_path):
-    """consolidate_lr_factor: the first evaluation at ≥ 0.9 multiplies the actor's rate, once."""
+@pytest.mark.parametrize("after, verdicts, cut_at", [
+    (1, "TSSS", 1),  # the first evaluation at ≥ 0.9 cuts
+    (2, "STSS", 3),  # two in a row: the lone success at 0 does not
+])
+def test_consolidation_cuts_the_actor_rate_once_when_learned(tmp_path, after, verdicts, cut_at):
+    """consolidate_lr_factor: once consolidate_after evaluations in a row reach the threshold, the
+    actor's rate is multiplied, once."""
     import dataclasses
 
     from vcskill.agents.training import Trainer
@@ -121,9 +126,10 @@ def test_consolidation_cuts_the_actor_rate_once_when_learned(tmp_path):
     from vcskill.task import TaskConfig
 
     config = TrainConfig(method="ddpg", episodes=4, eval_every=1, eval_starts=1, consolidate_lr_factor=0.1,
-                         tensorboard=False, task=TaskConfig(max_steps=5))
+                         consolidate_after=after, tensorboard=False, task=TaskConfig(max_steps=5))
     trainer = Trainer.fresh(config, tmp_path)
-    real, verdicts = trainer.evaluate, iter([Ending.TIME_OUT, Ending.SUCCESS, Ending.SUCCESS, Ending.SUCCESS])
+    endings = {"S": Ending.SUCCESS, "T": Ending.TIME_OUT}
+    real, verdicts = trainer.evaluate, iter([endings[v] for v in verdicts])
 
     def evaluate():
         outcomes, first, returns = real()
@@ -135,7 +141,84 @@ def test_consolidation_cuts_the_actor_rate_once_when_learned(tmp_path):
     for _ in range(4):
         trainer.run_episode()
         rates.append(trainer.model.actor_learning_rate)
-    assert rates == pytest.approx([3e-4, 3e-5, 3e-5, 3e-5])
+    assert rates == pytest.approx([3e-4] * cut_at + [3e-5] * (4 - cut_at))
     group = trainer.model.actor.optimizer.param_groups[0]
     trainer.model.train(gradient_steps=1, batch_size=4)
     assert group["lr"] == pytest.approx(3e-5) and trainer.model.critic.optimizer.param_groups[0]["lr"] == 1e-4
+
+
+def test_full_range_preset_and_its_guards():
+    from vcskill.agents.config import ConfigError
+    from vcskill.task import TaskConfig
+
+    full = TrainConfig.from_preset("full-range", method="mge")
+    assert full.task.train_angle_range_deg == 9.0 and full.task.observe_tilt and full.mge_upright_above_deg == 3.0
+    assert TrainConfig.from_toml(full.to_toml()) == full
+    with pytest.raises(ConfigError, match="observe_tilt"):
+        TrainConfig(mge_upright_above_deg=3.0)  # the guide needs the measured tilt
+    with pytest.raises(ConfigError, match="ImR"):
+        TrainConfig(method="imr", task=TaskConfig(observe_tilt=True))
+
+
+def test_observe_tilt_appends_the_measured_tilt_and_changes_nothing_else():
+    """TaskConfig.observe_tilt: entry 13 is the peg's tilt from forward kinematics (normalized by the
+    workspace angle); entries 0–12 are observation (8) exactly as without it."""
+    import math
+
+    from vcskill.env import PegInHoleEnv
+    from vcskill.task import TaskConfig
+
+    plain, tilted = PegInHoleEnv(TaskConfig()), PegInHoleEnv(TaskConfig(observe_tilt=True))
+    assert tilted.observation_space.shape == (14,) and plain.observation_space.shape == (13,)
+    options = {"angle_deg": 6.0, "offset_mm": 0.2}
+    a, _ = plain.reset(seed=0, options=options)
+    b, _ = tilted.reset(seed=0, options=options)
+    rng = np.random.default_rng(0)
+    for _ in range(8):
+        assert np.array_equal(a, b[:13])
+        assert b[13] == pytest.approx(tilted.robot.pose[2] / math.radians(15.0), abs=1e-6)
+        action = rng.uniform(-1, 1, 6).astype(np.float32)
+        a, *_ = plain.step(action)
+        b, *_ = tilted.step(action)
+    assert mirror_error(task=TaskConfig(observe_tilt=True), angle_deg=6.0) < 1e-9  # the tilt flips with w
+
+
+def test_upright_guide_inserts_a_peg_that_bridges_the_mouth():
+    """From a tilt beyond acos(d/D) = 3.38° the peg's chord exceeds the hole: MGE's MPC alone
+    cannot enter at 7°, the upright guide (rotate onto the axis in free space, then the MPC) does,
+    from both signs; the rotation takes ⌈(7 − 3)/2⌉ ≥ 2 steps of at most Δw^Lmt = 2°."""
+    import math
+
+    from vcskill.agents.mge import ModelGuidedExploration
+    from vcskill.env import PegInHoleEnv
+    from vcskill.rollout import Start, rollout
+    from vcskill.task import TaskConfig
+
+    class Exact:  # the guide's own action, no exploration noise
+        def noisy(self, action):
+            return action
+
+    class Guided:
+        def __init__(self, task, upright):
+            self.mge = ModelGuidedExploration(task, upright_above_deg=upright)
+            self.tilts = []
+
+        def reset(self):
+            self.mge.on_episode_start(0)
+            self.last = None
+
+        def act(self, obs, info):
+            if self.last is not None and not info.get("lppr_active", False):
+                self.mge.on_stored(*self.last, obs, Exact())
+            action, source = self.mge.act(obs, Exact())
+            self.tilts.append(abs(math.degrees(info["pose"][2])))
+            self.last = (obs, action)
+            return action.astype(np.float32)
+
+    task = TaskConfig(observe_tilt=True)
+    env = PegInHoleEnv(task)
+    for start in (Start(7.0, 0.2), Start(-7.0, -0.2)):
+        guided = Guided(task, 3.0)
+        assert rollout(env, guided, start, seed=0).success
+        assert guided.tilts[2] > 3.0 and guided.tilts[4] < 3.0
+        assert not rollout(env, Guided(task, 0.0), start, seed=0).success

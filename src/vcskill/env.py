@@ -50,7 +50,7 @@ from gymnasium import spaces
 from vcskill.reward import is_overload, reward_terms, terminal_reward
 from vcskill.safety import lppr
 from vcskill.sim import PhysicsConfig, StiffnessRobot
-from vcskill.task import ACT_DIM, OBS_DIM, TaskConfig, denormalize_action, normalize_action, normalize_obs
+from vcskill.task import ACT_DIM, TaskConfig, denormalize_action, normalize_action, normalize_obs
 
 ON_OVERLOAD_MODES = ("recover", "continue")
 MAX_LPPR_ROUNDS = 5
@@ -94,14 +94,15 @@ class PegInHoleEnv(gym.Env):
         self._last_info: dict = {}
 
     def _make_spaces(self) -> None:
-        """Action box of eq. (3) (normalized: [-1, 1]^6) and the unbounded 13-vector of eq. (8)."""
+        """Action box of eq. (3) (normalized: [-1, 1]^6) and the unbounded 13-vector of eq. (8)
+        (with the measured tilt appended under TaskConfig.observe_tilt)."""
         if self.normalized:
             self.action_space = spaces.Box(-1.0, 1.0, shape=(ACT_DIM,), dtype=self.dtype)
         else:
             self.action_space = spaces.Box(
                 self.task.action_low.astype(self.dtype), self.task.action_high.astype(self.dtype), dtype=self.dtype
             )
-        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(OBS_DIM,), dtype=self.dtype)
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(self.task.obs_dim,), dtype=self.dtype)
 
     # --- action conversion ------------------------------------------------------
     def encode_action(self, physical_action: np.ndarray) -> np.ndarray:
@@ -167,6 +168,9 @@ class PegInHoleEnv(gym.Env):
 
     def _emit(self, obs_physical: np.ndarray) -> np.ndarray:
         obs = normalize_obs(obs_physical, self.task) if self.normalized else obs_physical
+        if self.task.observe_tilt:  # the measured tilt, for the learner (TaskConfig.observe_tilt)
+            tilt = self.robot.pose[2]
+            obs = np.append(obs, tilt / math.radians(self.task.workspace_angle_deg) if self.normalized else tilt)
         return obs.astype(self.dtype)
 
     # --- reset ------------------------------------------------------------------

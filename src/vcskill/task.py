@@ -103,6 +103,10 @@ class TaskConfig:
     """Where the reference starts at a fresh start: 'pose' (on the tilted pose, zero force: our
     reading) or 'axis' (upright on the hole's axis, so e_w = −tilt in the first observation: the
     reading the paper's symbol "initial angle error e_w" suggests; docs/task.md)."""
+    observe_tilt: bool = False
+    """Append the measured tilt w of the peg (forward kinematics, against the hole's axis;
+    normalized by workspace_angle_deg) to observation (8) as a 14th entry, for the learner only —
+    the models and the planner see (8). Not the paper's (False); docs/task.md, "Full range"."""
     force_noise_N: float = 0.0
     """Standard deviation of Gaussian noise on the sensed force (torque noise scales by
     torque_limit/force_limit)."""
@@ -155,6 +159,8 @@ class TaskConfig:
             raise ConfigError("eta", "must be three probabilities in [0, 1]")
         if self.start_reference not in ("pose", "axis"):
             raise ConfigError("start_reference", f"must be 'pose' or 'axis', got {self.start_reference!r}")
+        if not isinstance(self.observe_tilt, bool):
+            raise ConfigError("observe_tilt", f"must be true or false, got {self.observe_tilt!r}")
         if self.workspace_angle_deg >= 90:
             raise ConfigError("workspace_angle_deg", "must be below 90°")
 
@@ -199,6 +205,11 @@ class TaskConfig:
         return np.concatenate(
             [self.deviation_scale, self.force_limit, self.force_limit, self.step_limit, [1.0]]
         )
+
+    @property
+    def obs_dim(self) -> int:
+        """Length of the env's observation: 13 (eq. 8), 14 with observe_tilt."""
+        return OBS_DIM + int(self.observe_tilt)
 
     @property
     def hole_depth(self) -> float:

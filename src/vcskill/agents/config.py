@@ -39,6 +39,8 @@ PRESETS: dict[str, dict] = {
     "paper": dict(actor_noise_scale=1.0, bc_weight=0.0, bc_self_imitation=False, symmetric_actor=False,
                   n_step_returns=1, keep_best_policy=False, consolidate_lr_factor=1.0),
     "default": {},
+    # beyond the paper: a user's real ±9° uncertainty (docs/agents.md, "Full range")
+    "full-range": dict(task={"train_angle_range_deg": 9.0, "observe_tilt": True}, mge_upright_above_deg=3.0),
 }
 MPC_SETTINGS = ("exploration", "paper")
 
@@ -95,9 +97,15 @@ class TrainConfig:
     n_step_returns: int = 1
     """n of the critic's n-step return targets (1 = the paper's one-step TD target; not with ImR)."""
     consolidate_lr_factor: float = 0.0
-    """Once a periodic evaluation first reaches 0.9, the actor's learning rate is multiplied by
-    this: 0 (default) freezes the actor that has learned the skill (the critic keeps learning);
+    """Once the periodic evaluation reaches consolidate_threshold (consolidate_after times in a row),
+    the actor's learning rate is multiplied by this: 0 (default) freezes the actor that has learned the skill (the critic keeps learning);
     1 = never (the paper's constant rate)."""
+    consolidate_threshold: float = 1.0
+    """The periodic evaluation's success (on the training-range starts) that counts as learned:
+    1.0, every start (chosen on tuning seeds 100–109 over 0.9: 10/10 seeds insert from every
+    θ ∈ −3…3° against 9/10; docs/agents.md)."""
+    consolidate_after: int = 1
+    """How many periodic evaluations in a row must reach consolidate_threshold before the cut."""
     keep_best_policy: bool = True
     """The run delivers (policy.zip) the policy of its best periodic evaluation on the training-range
     starts (the latest among ties), not its last; the last is kept as final_policy.zip. Needs
@@ -121,6 +129,10 @@ class TrainConfig:
     """MGE's exploration KLMF estimates the clamping probabilities η of the prior (13) online from
     R_fitting (``vcskill.models.eta``: realized/commanded motion per DOF, shrunk toward the constant
     η, reset with R_fitting each episode); False = the constant η (the paper's)."""
+    mge_upright_above_deg: float = 0.0
+    """MGE's guide rotates the peg upright while its measured tilt exceeds this, then the MPC
+    inserts (needs task.observe_tilt; 0 = the MPC alone, the paper's). The full-range preset uses
+    3°, below the 3.38° from which a tilted peg bridges the mouth (docs/agents.md, "Full range")."""
     mpc_min_stiffness: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """With mpc_settings = 'paper': lower bound (k_x [N/m], k_y [N/m], k_w [N·m/rad]) of the MPC's
     stiffness (paper: none, i.e. 0). On the clamped-spring prior (13) the predicted motion does not
@@ -177,6 +189,7 @@ class TrainConfig:
         _number(self, "actor_noise_scale", low=0.0)
         _number(self, "bc_weight", low=0.0)
         _number(self, "consolidate_lr_factor", low=0.0, high=1.0)
+        _number(self, "consolidate_threshold", low=0.0, low_open=True, high=1.0)
         _number(self, "bc_mpc_share", low=0.0, high=1.0)
         for name in ("bc_self_imitation", "symmetric_actor", "keep_best_policy"):
             if not isinstance(getattr(self, name), bool):
@@ -187,7 +200,7 @@ class TrainConfig:
         _number(self, "imr_ratio", low=0.0, high=1.0, high_open=True)
         for name in ("buffer_size", "batch_size", "gradient_steps", "train_starts", "model_n", "mpc_horizon",
                      "imr_rollout_length", "imr_buffer_size", "demo_buffer_size", "imr_start_window", "eval_starts",
-                     "checkpoint_every",
+                     "checkpoint_every", "consolidate_after",
                      "n_step_returns"):
             _integer(self, name, 1)
         for name in ("mge_episodes", "mge_warmup_steps", "imr_rollouts_per_step", "eval_every"):
@@ -216,6 +229,11 @@ class TrainConfig:
             raise ConfigError("on_overload", f"must be one of {ON_OVERLOAD}, got {self.on_overload!r}")
         if not isinstance(self.task, TaskConfig):
             raise ConfigError("task", f"must be a TaskConfig, got {type(self.task).__name__}")
+        _number(self, "mge_upright_above_deg", low=0.0)
+        if self.mge_upright_above_deg > 0 and not self.task.observe_tilt:
+            raise ConfigError("mge_upright_above_deg", "the upright guide reads the measured tilt: set task.observe_tilt")
+        if self.task.observe_tilt and self.mechanism == "imr":
+            raise ConfigError("task.observe_tilt", "ImR's model rollouts predict observation (8) only")
         if not isinstance(self.model_eta_online, bool):
             raise ConfigError("model_eta_online", f"must be true or false, got {self.model_eta_online!r}")
         if not isinstance(self.tensorboard, bool):
@@ -239,8 +257,11 @@ class TrainConfig:
 
     @classmethod
     def from_preset(cls, preset: str = "default", **changes) -> TrainConfig:
-        """The config of a preset ('paper' or 'default', see PRESETS) with some fields changed."""
-        return cls(**{**preset_fields(preset), **changes})
+        """The config of a preset (PRESETS: 'default', 'paper', 'full-range') with some fields changed."""
+        fields = dict(preset_fields(preset))
+        if "task" in fields:
+            fields["task"] = _task_from(fields["task"])
+        return cls(**{**fields, **changes})
 
     def replace(self, **changes) -> TrainConfig:
         """A validated copy with some fields changed."""
@@ -296,7 +317,10 @@ class TrainConfig:
             document = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError("config", f"{source} is not valid TOML: {exc}") from None
-        return cls.from_dict({**fields, **document})
+        values = {**fields, **document}
+        if "task" in fields and isinstance(document.get("task", {}), dict):  # the file's [task] over the preset's
+            values["task"] = {**fields["task"], **document.get("task", {})}
+        return cls.from_dict(values)
 
 
 def preset_fields(preset: str) -> dict:

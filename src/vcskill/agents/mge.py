@@ -18,7 +18,7 @@ from vcskill.agents.exploration import Learner
 from vcskill.models import KalmanLocalModel, SpringPrior
 from vcskill.models.base import LocalModel
 from vcskill.planning import MPCPolicy, TaskCost
-from vcskill.task import TaskConfig
+from vcskill.task import OBS_DIM, TaskConfig, normalize_action
 
 MPC_SETTINGS = ("exploration", "paper")
 
@@ -35,6 +35,27 @@ EXPLORATION_INITIAL_ACTION = (0.0, 0.0, 0.0, -0.8, -0.5, -0.95)
 """First warm start and trust-region centre: a soft lateral and rotational, moderate vertical spring."""
 EXPLORATION_ETA = (0.99, 0.5, 0.99)
 """Clamping probabilities η of the planning prior (13): the peg slides along y inside the hole, so η_y < 1."""
+
+
+UPRIGHT_STIFFNESS = (1000.0, 2000.0, 100.0)
+"""(k_x, k_y, k_w) while the guide rotates a tilted peg upright: stiff in w (the lift-and-rotate
+baseline's rotate phase)."""
+
+
+def upright_action(obs: np.ndarray, task: TaskConfig) -> np.ndarray:
+    """The guide's rotation step for a peg tilted beyond what passive compliance can enter.
+
+    Turns the reference towards the hole's axis (w_d → 0, at most Δw^Lmt per step) with a stiff
+    k_w, lifting the reference while the peg presses on something, never moving it sideways. Reads
+    the measured tilt, the 14th entry of a normalized observation with ``TaskConfig.observe_tilt``.
+    Normalized action (6,).
+    """
+    tilt = obs[OBS_DIM] * np.radians(task.workspace_angle_deg)
+    reference_w = tilt + obs[2] * task.deviation_scale[2]  # w_d = w + e_w
+    pressed = abs(obs[4] * task.force_limit[1]) > 1.0  # |f_y| > 1 N
+    step = task.step_limit
+    delta = np.array([0.0, step[1] if pressed else 0.0, np.clip(-reference_w, -step[2], step[2])])
+    return normalize_action(np.concatenate([delta, UPRIGHT_STIFFNESS]), task)
 
 
 def exploration_model(task: TaskConfig, n: int = 5, eta_online: bool = False) -> LocalModel:
@@ -61,16 +82,23 @@ class ModelGuidedExploration:
     length of R_fitting. horizon: H of the MPC (paper: 1). min_stiffness: the planner's lower
     bound on k with settings='paper' (physical, (3,); 0 is the full box of eq. 3). settings:
     'exploration' (``exploration_mpc``: stiffness floor, trust region, eq. 6 energy term) or 'paper'
-    (the bare cost of eq. 10, 11). ``model`` is the KalmanLocalModel, ``mpc`` the MPCPolicy on it.
+    (the bare cost of eq. 10, 11). upright_above_deg: if > 0 (needs TaskConfig.observe_tilt), the
+    guide rotates the peg upright (:func:`upright_action`) whenever its measured tilt exceeds this,
+    before the MPC inserts (0: the MPC alone, the paper's). ``model`` is the KalmanLocalModel,
+    ``mpc`` the MPCPolicy on it. The model and the planner see observation (8), the first 13 entries.
     """
 
     name = "mge"
 
     def __init__(self, task: TaskConfig, episodes: int = 10, model_n: int = 5, horizon: int = 1,
-                 min_stiffness=(0.0, 0.0, 0.0), settings: str = "exploration", eta_online: bool = False):
+                 min_stiffness=(0.0, 0.0, 0.0), settings: str = "exploration", eta_online: bool = False,
+                 upright_above_deg: float = 0.0):
         if settings not in MPC_SETTINGS:
             raise ValueError(f"settings: must be one of {MPC_SETTINGS}, got {settings!r}")
+        if upright_above_deg > 0 and not task.observe_tilt:
+            raise ValueError("upright_above_deg: the upright guide reads the measured tilt (TaskConfig.observe_tilt)")
         self.task = task
+        self.upright_above = np.radians(upright_above_deg) if upright_above_deg > 0 else None
         self.settings = settings
         self.episodes = int(episodes)
         if settings == "exploration":
@@ -85,6 +113,8 @@ class ModelGuidedExploration:
         """Actions planned so far."""
         self.guiding = False
         """Whether the MPC acts in the current episode."""
+        self.righting = False
+        """Whether the last guided action was the upright guide's rotation (not the MPC's)."""
 
     def _planner(self) -> MPCPolicy:
         if self.settings == "exploration":
@@ -104,13 +134,18 @@ class ModelGuidedExploration:
     def act(self, obs: np.ndarray, learner: Learner) -> tuple[np.ndarray, str]:
         """a_t = π^MPC(s_t) + noise while guiding (Algorithm 1), else the learner's exploration."""
         if self.guiding:
+            self.righting = self.upright_above is not None and bool(
+                abs(obs[OBS_DIM] * np.radians(self.task.workspace_angle_deg)) > self.upright_above)
+            if self.righting:
+                return learner.noisy(upright_action(obs, self.task)), "mpc"
             return learner.noisy(self.plan(obs)), "mpc"
         return learner.explore(obs), "actor"
 
     def on_stored(self, s, a, s_next, learner: Learner) -> int:
-        """R_fitting ← R_fitting ∪ {(s, a, s')}; refit KLMF once R_fitting is full (Algorithm 1)."""
-        if self.guiding:
-            self.mpc.observe(s, a, s_next)
+        """R_fitting ← R_fitting ∪ {(s, a, s')}; refit KLMF once R_fitting is full (Algorithm 1).
+        The upright guide's rotation steps are stored for the learner but kept out of R_fitting."""
+        if self.guiding and not self.righting:  # the upright guide's rotation steps would mislead the fit
+            self.mpc.observe(s[:OBS_DIM], a, s_next[:OBS_DIM])
             if self.model.ready:
                 self.model.refit()
         return 0
@@ -118,7 +153,7 @@ class ModelGuidedExploration:
     def plan(self, obs: np.ndarray) -> np.ndarray:
         """π^MPC(s): normalized action (6,) in [−1, 1], before exploration noise."""
         self.calls += 1
-        return self.mpc.act(np.asarray(obs, dtype=float))
+        return self.mpc.act(np.asarray(obs, dtype=float)[:OBS_DIM])
 
     # --- checkpointing: the MPC holds closures, the model is plain data ---
     def __getstate__(self) -> dict:

@@ -14,7 +14,7 @@ POLICY_FILE = "policy.zip"
 
 @dataclass
 class TrainedPolicy:
-    """A trained learner: ``act(obs (13,)) -> action (6,)``, both normalized (the env's default)."""
+    """A trained learner: ``act(obs (13,) or (14,)) -> action (6,)``, both normalized (the env's default)."""
 
     model: object
     """The SB3 algorithm (PaperDDPG, SplitTD3 or SplitSAC)."""
@@ -26,8 +26,9 @@ class TrainedPolicy:
         from vcskill.agents.algorithms import policy_actions
 
         obs = np.asarray(obs, dtype=np.float32)
-        if obs.shape != (13,) or not np.all(np.isfinite(obs)):
-            raise ValueError(f"obs: expected 13 finite numbers, got shape {obs.shape}")
+        n = self.config.task.obs_dim  # 13 (eq. 8), 14 with TaskConfig.observe_tilt
+        if obs.shape != (n,) or not np.all(np.isfinite(obs)):
+            raise ValueError(f"obs: expected {n} finite numbers, got shape {obs.shape}")
         return policy_actions(self.model, obs[None], deterministic=deterministic)[0].astype(np.float32)
 
     __call__ = act

@@ -22,17 +22,19 @@ OBS_FLIP = (0, 2, 3, 5, 6, 8, 9, 11)
 ACT_FLIP = (0, 2)
 """Action entries that change sign under the mirror (Δx_d, Δw_d)."""
 
-OBS_SIGN = np.ones(13, dtype=np.float32)
+OBS_SIGN = np.ones(14, dtype=np.float32)
 OBS_SIGN[list(OBS_FLIP)] = -1.0
+OBS_SIGN[13] = -1.0  # the measured tilt w of TaskConfig.observe_tilt, when present
 ACT_SIGN = np.ones(6, dtype=np.float32)
 ACT_SIGN[list(ACT_FLIP)] = -1.0
 
 
 def mirror_obs(obs):
-    """Mirrored observation(s) (..., 13); numpy or torch."""
+    """Mirrored observation(s) (..., 13), or (..., 14) with the measured tilt; numpy or torch."""
+    sign = OBS_SIGN[: obs.shape[-1]]
     if isinstance(obs, th.Tensor):
-        return obs * th.as_tensor(OBS_SIGN, dtype=obs.dtype, device=obs.device)
-    return np.asarray(obs) * OBS_SIGN
+        return obs * th.as_tensor(sign, dtype=obs.dtype, device=obs.device)
+    return np.asarray(obs) * sign
 
 
 def mirror_action(action):

@@ -141,7 +141,8 @@ def make_exploration(config: TrainConfig, rng: np.random.Generator) -> Explorati
     if config.mechanism == "mge":
         return ModelGuidedExploration(config.task, episodes=config.mge_episodes, model_n=config.model_n,
                                       horizon=config.mpc_horizon, min_stiffness=config.mpc_min_stiffness,
-                                      settings=config.mpc_settings, eta_online=config.model_eta_online)
+                                      settings=config.mpc_settings, eta_online=config.model_eta_online,
+                                      upright_above_deg=config.mge_upright_above_deg)
     if config.mechanism == "imr":
         return ImaginationExploration(ImaginationRollouts(
             config.task, length=config.imr_rollout_length, rollouts_per_step=config.imr_rollouts_per_step,
@@ -297,7 +298,7 @@ class Trainer:
             row = learner_diagnostics(self, record, np.array(first_obs), discounted)
             self.diagnostics.write(row, self.model.logger)
             consolidated = model.actor_learning_rate != config.actor_learning_rate  # cut once already
-            if config.consolidate_lr_factor < 1 and record.eval_success >= 0.9 and not consolidated:
+            if config.consolidate_lr_factor < 1 and not consolidated and self._learned(record):
                 model.actor_learning_rate *= config.consolidate_lr_factor  # learned: move the actor slower
             if config.keep_best_policy and (self.best is None or record.eval_success >= self.best["eval_success"]):
                 # selected on the training-range starts (never on Table II's); the latest among ties
@@ -307,6 +308,12 @@ class Trainer:
         self.records.append(record)
         self._log(record)
         return record
+
+    def _learned(self, record: EpisodeRecord) -> bool:
+        """The last consolidate_after periodic evaluations (this one included) all reached the threshold."""
+        evals = [r.eval_success for r in self.records if r.eval_success is not None] + [record.eval_success]
+        recent = evals[-self.config.consolidate_after:]
+        return len(recent) == self.config.consolidate_after and min(recent) >= self.config.consolidate_threshold
 
     def evaluate(self):
         """Deterministic episodes on the fixed starts (own env: training is not disturbed):

@@ -112,6 +112,9 @@ class RemotePegInHoleEnv(gym.Env):
             self.on_overload = self.hello.get("on_overload", "recover")
             if task is not None:
                 _check_same_task(task, self.task, self.url)
+            if self.task.observe_tilt or (task is not None and task.observe_tilt):
+                raise ValueError("TaskConfig.observe_tilt: the bridge carries observation (8) only (protocol "
+                                 "version 1); train on the robot without the tilt input")
             if on_overload is not None and on_overload != self.on_overload:
                 raise ValueError(f"the robot at {self.url} runs on_overload={self.on_overload!r}, you asked for "
                                  f"{on_overload!r}; start the robot side with that mode")

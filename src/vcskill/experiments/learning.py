@@ -40,6 +40,9 @@ METHOD_LABELS = {
     "mge-no-sym": "DDPG-MGE − symmetric actor",
     "mge-noise-0.2": "DDPG-MGE, actor σ 0.2",
     "mge-no-freeze": "DDPG-MGE − actor freeze",
+    "mge-full": "DDPG-MGE, full-range preset (±9°, tilt input, upright guide)",
+    "mge-9": "DDPG-MGE trained on ±9°",
+    "mge-axis": "DDPG-MGE, reference starts on the axis",
 }
 #: Sweep names that are a method plus TrainConfig overrides (not in the paper: our variants).
 VARIANTS = {"mge-warm": ("mge", {"mge_warmup_steps": 3000}), "imr-x": ("imr", {"imr_model": "exploration"}),
@@ -48,7 +51,10 @@ VARIANTS = {"mge-warm": ("mge", {"mge_warmup_steps": 3000}), "imr-x": ("imr", {"
             # the default recipe with one of its departures from the paper turned off (docs/results.md)
             "mge-no-bc": ("mge", {"bc_weight": 0.0}), "mge-no-si": ("mge", {"bc_self_imitation": False}),
             "mge-no-sym": ("mge", {"symmetric_actor": False}), "mge-noise-0.2": ("mge", {"actor_noise_scale": 1.0}),
-            "mge-no-freeze": ("mge", {"consolidate_lr_factor": 1.0})}
+            "mge-no-freeze": ("mge", {"consolidate_lr_factor": 1.0}),
+            # past the training range (issue 12; docs/results.md)
+            "mge-full": ("mge", PRESETS["full-range"]), "mge-9": ("mge", {"task": {"train_angle_range_deg": 9.0}}),
+            "mge-axis": ("mge", {"task": {"start_reference": "axis"}})}
 
 
 def _trainer(params: dict, run_dir: Path):
