@@ -3,8 +3,8 @@
     PYTHONPATH=src python benchmarks/bench_learning.py --variants paper,bc --seeds 100-103 [--workers 2]
 
 Per variant: episodes to deterministic ≥ 90 % per seed (median, reached n/N), final success (ep 110),
-min over the last 4 evaluations, ±θ success (θ = 0…a° over the training range a, 5 offsets each; worst |s(+θ)−s(−θ)|, seeds
-with 1.0 at every θ ∈ −3…3°), actor saturation, Q(s0) vs MC return, wall time per run.
+min over the last 4 evaluations, ±θ success (θ = 0…a° over the training range a, 5 offsets each;
+worst |s(+θ)−s(−θ)|, seeds with 1.0 at every θ ∈ −a…a°), actor saturation, Q(s0) vs MC return, wall time per run.
 Never run seeds 0–9 here: they are the evaluation seeds.
 """
 
@@ -78,7 +78,8 @@ def summarize(rows, episodes):
     for r in rows:
         by.setdefault(r["name"], []).append(r)
     lines = ["| change | seeds | ep to 90 % (per seed) | median | reached | final | min last 4 | ±θ max gap | "
-             "1.0 on ±range | Q(s0)/MC | saturated dims | wall s |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "1.0 on ±range | Q(s0)/MC | saturated dims | wall s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, rs in by.items():
         rs.sort(key=lambda r: r["seed"])
         to90 = [r["to90"] for r in rs]
@@ -94,7 +95,7 @@ def summarize(rows, episodes):
         sat_text = " ".join(f"{x:.2f}" for x in sat)
         lines.append(
             f"| {name} | {rs[0]['seed']}–{rs[-1]['seed']} | {' '.join(str(t) if t else '–' for t in to90)} | "
-            f"{med if med < 10**6 else '–'} | {len(reached)}/{len(rs)} | {final:.2f} | {minlast:.2f} | "
+            f"{med if med <= episodes else '–'} | {len(reached)}/{len(rs)} | {final:.2f} | {minlast:.2f} | "
             f"{max(gaps):.1f} | {full}/{len(rs)} | {q:.1f}/{mc:.1f} | {sat_text} | "
             f"{np.mean([r['wall'] for r in rs]):.0f} |")
     return "\n".join(lines)

@@ -153,6 +153,7 @@ def test_full_range_preset_and_its_guards():
 
     full = TrainConfig.from_preset("full-range", method="mge")
     assert full.task.train_angle_range_deg == 9.0 and full.task.observe_tilt and full.mge_upright_above_deg == 3.0
+    assert full.mge_guide_labels and full.bc_guide_share == 0.25 and not full.bc_self_imitation
     assert TrainConfig.from_toml(full.to_toml()) == full
     with pytest.raises(ConfigError, match="observe_tilt"):
         TrainConfig(mge_upright_above_deg=3.0)  # the guide needs the measured tilt
@@ -222,3 +223,39 @@ def test_upright_guide_inserts_a_peg_that_bridges_the_mouth():
         assert rollout(env, guided, start, seed=0).success
         assert guided.tilts[2] > 3.0 and guided.tilts[4] < 3.0
         assert not rollout(env, Guided(task, 0.0), start, seed=0).success
+
+
+def test_guide_labels_are_the_upright_step_for_every_visited_bridged_state(tmp_path):
+    """mge_guide_labels (DAgger): each stored actor state whose measured tilt exceeds the guide's
+    threshold joins the cloning set labelled with upright_action; no other state does."""
+    from vcskill.agents.cloning import SOURCES
+    from vcskill.agents.mge import upright_action
+    from vcskill.agents.training import Trainer
+    from vcskill.task import TaskConfig
+
+    task = TaskConfig(observe_tilt=True, train_angle_range_deg=9.0, max_steps=8)
+    config = TrainConfig(method="mge", episodes=4, mge_episodes=1, seed=2, tensorboard=False, task=task,
+                         mge_upright_above_deg=3.0)
+    trainer = Trainer.fresh(config, tmp_path)
+    records = [trainer.run_episode() for _ in range(4)]
+    demos, real = trainer.demos, trainer.model.replay_buffer.real_transitions()
+    actor_obs = real["obs"][records[0].stored:]  # the stored steps of the actor's episodes
+    bridged = np.abs(actor_obs[:, 13]) * 15.0 > 3.0
+    assert bridged.any() and not bridged.all()
+    guide = demos.source[:demos.size()] == SOURCES["guide"]
+    assert guide.sum() == bridged.sum() == demos.added["guide"]
+    np.testing.assert_array_equal(demos.obs[:demos.size()][guide], actor_obs[bridged])
+    expected = np.array([upright_action(o, task) for o in actor_obs[bridged]], dtype=np.float32)
+    np.testing.assert_allclose(demos.actions[:demos.size()][guide], expected, atol=1e-6)
+
+
+def test_guide_share_draws_that_share_of_each_cloning_minibatch_from_the_labels():
+    from vcskill.agents.cloning import DemoBuffer
+
+    demos = DemoBuffer(100, 14, 6, np.random.default_rng(0))
+    for i in range(30):  # 20 executed demonstrations, 10 guide labels, told apart by their action
+        demos.add(np.zeros(14), np.full(6, 1.0 if i % 3 == 0 else 0.0), "guide" if i % 3 == 0 else "mpc")
+    _, actions = demos.sample(64, guide_share=0.25)
+    assert int((actions[:, 0] == 1.0).sum()) == 16  # round(0.25 · 64), not ≈ 1/3 of 64
+    _, actions = demos.sample(3000)
+    assert abs(float((actions[:, 0] == 1.0).float().mean()) - 1 / 3) < 0.03  # uniform without a share

@@ -118,6 +118,7 @@ def make_algorithm(config: TrainConfig, observation_space, action_space, logger:
     if config.algorithm != "sac":
         model.bc_weight = float(config.bc_weight)
         model.bc_mpc_share = float(config.bc_mpc_share)  # the demo buffer is attached by the training loop
+        model.bc_guide_share = float(config.bc_guide_share)
     model.observation_space = observation_space
     model.action_space = action_space
     model.n_envs = 1

@@ -13,7 +13,8 @@ critic rates its own corner action above the MPC's (issue 11), so a filter drops
 
 The demo buffer holds only transitions the training loop *stored* while the MPC acted (never an
 LPPR step, never a simulation error), plus — with self-imitation — the stored transitions of the
-actor's own successful episodes. It has its own RNG, so the global RNG stream (SB3's replay
+actor's own successful episodes and, with MGE's upright guide, the guide's labels for the states
+the actor visited beyond its tilt threshold (DAgger). It has its own RNG, so the global RNG stream (SB3's replay
 sampling) is that of a run without it.
 """
 
@@ -23,6 +24,10 @@ import numpy as np
 import torch as th
 from torch.nn import functional as F
 
+SOURCES = {"mpc": 0, "self": 1, "guide": 2}
+"""Where a demonstration comes from: a stored step the MPC (or MGE's guide) executed, a stored step
+of the actor's own successful episode, or the upright guide's label for a state the actor visited."""
+
 
 class DemoBuffer:
     """FIFO set of (obs, action) demonstrations with its own sampling RNG."""
@@ -31,7 +36,7 @@ class DemoBuffer:
         self.capacity = int(capacity)
         self.obs = np.zeros((self.capacity, obs_dim), dtype=np.float32)
         self.actions = np.zeros((self.capacity, act_dim), dtype=np.float32)
-        self.source = np.zeros(self.capacity, dtype=np.int8)  # 0 = MPC, 1 = own successful episode
+        self.source = np.zeros(self.capacity, dtype=np.int8)  # SOURCES: 0 = MPC, 1 = own success, 2 = guide label
         self.pos = 0
         self.full = False
         self.rng = rng
@@ -41,21 +46,30 @@ class DemoBuffer:
         return self.capacity if self.full else self.pos
 
     def count(self, source: str) -> int:
-        """Demonstrations of ``source`` ('mpc' or 'self') held now."""
-        return int(np.sum(self.source[:self.size()] == (0 if source == "mpc" else 1)))
+        """Demonstrations of ``source`` (SOURCES: 'mpc', 'self', 'guide') held now."""
+        return int(np.sum(self.source[:self.size()] == SOURCES[source]))
 
     def add(self, obs, action, source: str = "mpc") -> None:
         self.obs[self.pos] = obs
         self.actions[self.pos] = action
-        self.source[self.pos] = 0 if source == "mpc" else 1
-        self.added[source] += 1
+        self.source[self.pos] = SOURCES[source]
+        self.added[source] = self.added.get(source, 0) + 1
         self.pos = (self.pos + 1) % self.capacity
         self.full = self.full or self.pos == 0
 
-    def sample(self, n: int, mpc_share: float = 0.0) -> tuple[th.Tensor, th.Tensor]:
+    def sample(self, n: int, mpc_share: float = 0.0, guide_share: float = 0.0) -> tuple[th.Tensor, th.Tensor]:
         """n rows, uniform over the buffer; with ``mpc_share`` > 0 (and both sources present)
-        exactly round(mpc_share · n) of them from the MPC's demonstrations, the rest from own successes."""
-        if mpc_share <= 0:
+        exactly round(mpc_share · n) of them from the MPC's demonstrations, the rest from own
+        successes; with ``guide_share`` > 0 (and guide labels present) round(guide_share · n) rows
+        are guide labels and the rest are drawn from the other rows as above."""
+        source = self.source[:self.size()]
+        guide = np.flatnonzero(source == SOURCES["guide"]) if guide_share > 0 else np.empty(0, dtype=int)
+        if len(guide) and len(guide) < len(source):
+            k = int(round(guide_share * n))
+            others = np.flatnonzero(source != SOURCES["guide"])
+            index = np.concatenate([guide[self.rng.integers(0, len(guide), size=k)],
+                                    others[self.rng.integers(0, len(others), size=n - k)]])
+        elif mpc_share <= 0:
             index = self.rng.integers(0, self.size(), size=n)
         else:
             source = self.source[:self.size()]
@@ -75,6 +89,7 @@ class BehaviourCloningMixin:
 
     bc_weight: float = 0.0
     bc_mpc_share: float = 0.0
+    bc_guide_share: float = 0.0
     demo_buffer: DemoBuffer | None = None
 
     def _excluded_save_params(self) -> list[str]:
@@ -113,7 +128,7 @@ class BehaviourCloningMixin:
             if self._n_updates % self.policy_delay == 0:
                 q = self.critic.q1_forward(replay_data.observations, self.actor(replay_data.observations))
                 q_term = -q.mean() / q.abs().mean().detach().clamp_min(1e-6)
-                demo_obs, demo_actions = self.demo_buffer.sample(batch_size, self.bc_mpc_share)
+                demo_obs, demo_actions = self.demo_buffer.sample(batch_size, self.bc_mpc_share, self.bc_guide_share)
                 bc_loss = F.mse_loss(self.actor(demo_obs), demo_actions)
                 actor_loss = q_term + self.bc_weight * bc_loss
                 actor_losses.append(actor_loss.item())

@@ -40,7 +40,8 @@ PRESETS: dict[str, dict] = {
                   n_step_returns=1, keep_best_policy=False, consolidate_lr_factor=1.0),
     "default": {},
     # beyond the paper: a user's real ±9° uncertainty (docs/agents.md, "Full range")
-    "full-range": dict(task={"train_angle_range_deg": 9.0, "observe_tilt": True}, mge_upright_above_deg=3.0),
+    "full-range": dict(task={"train_angle_range_deg": 9.0, "observe_tilt": True}, mge_upright_above_deg=3.0,
+                       bc_self_imitation=False, bc_guide_share=0.25),
 }
 MPC_SETTINGS = ("exploration", "paper")
 
@@ -88,6 +89,9 @@ class TrainConfig:
     bc_mpc_share: float = 0.0
     """Share of each BC minibatch drawn from the MPC's demonstrations once own successes exist
     (0 = uniform over the demo buffer)."""
+    bc_guide_share: float = 0.0
+    """Share of each BC minibatch drawn from the upright guide's labels (mge_guide_labels) while
+    there are some (0 = uniform over the demo buffer)."""
     bc_self_imitation: bool = True
     """Add the stored transitions of the actor's own successful training episodes to the demo buffer."""
     demo_buffer_size: int = 20000
@@ -98,7 +102,8 @@ class TrainConfig:
     """n of the critic's n-step return targets (1 = the paper's one-step TD target; not with ImR)."""
     consolidate_lr_factor: float = 0.0
     """Once the periodic evaluation reaches consolidate_threshold (consolidate_after times in a row),
-    the actor's learning rate is multiplied by this: 0 (default) freezes the actor that has learned the skill (the critic keeps learning);
+    the actor's learning rate is multiplied by this: 0 (default) freezes the actor that has
+    learned the skill (the critic keeps learning);
     1 = never (the paper's constant rate)."""
     consolidate_threshold: float = 1.0
     """The periodic evaluation's success (on the training-range starts) that counts as learned:
@@ -133,6 +138,9 @@ class TrainConfig:
     """MGE's guide rotates the peg upright while its measured tilt exceeds this, then the MPC
     inserts (needs task.observe_tilt; 0 = the MPC alone, the paper's). The full-range preset uses
     3°, below the 3.38° from which a tilted peg bridges the mouth (docs/agents.md, "Full range")."""
+    mge_guide_labels: bool = True
+    """With the upright guide: every stored actor state beyond its threshold joins the cloning set
+    with the guide's rotation step as its label (DAgger); needs bc_weight > 0 to matter."""
     mpc_min_stiffness: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """With mpc_settings = 'paper': lower bound (k_x [N/m], k_y [N/m], k_w [N·m/rad]) of the MPC's
     stiffness (paper: none, i.e. 0). On the clamped-spring prior (13) the predicted motion does not
@@ -191,7 +199,8 @@ class TrainConfig:
         _number(self, "consolidate_lr_factor", low=0.0, high=1.0)
         _number(self, "consolidate_threshold", low=0.0, low_open=True, high=1.0)
         _number(self, "bc_mpc_share", low=0.0, high=1.0)
-        for name in ("bc_self_imitation", "symmetric_actor", "keep_best_policy"):
+        _number(self, "bc_guide_share", low=0.0, high=1.0, high_open=True)
+        for name in ("bc_self_imitation", "symmetric_actor", "keep_best_policy", "mge_guide_labels"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(name, f"must be true or false, got {getattr(self, name)!r}")
         if self.n_step_returns > 1 and self.mechanism == "imr":
@@ -231,7 +240,8 @@ class TrainConfig:
             raise ConfigError("task", f"must be a TaskConfig, got {type(self.task).__name__}")
         _number(self, "mge_upright_above_deg", low=0.0)
         if self.mge_upright_above_deg > 0 and not self.task.observe_tilt:
-            raise ConfigError("mge_upright_above_deg", "the upright guide reads the measured tilt: set task.observe_tilt")
+            raise ConfigError("mge_upright_above_deg",
+                              "the upright guide reads the measured tilt: set task.observe_tilt")
         if self.task.observe_tilt and self.mechanism == "imr":
             raise ConfigError("task.observe_tilt", "ImR's model rollouts predict observation (8) only")
         if not isinstance(self.model_eta_online, bool):

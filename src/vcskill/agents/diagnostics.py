@@ -73,7 +73,7 @@ def learner_diagnostics(trainer, record, first_obs: np.ndarray, discounted_retur
     row |= {f"saturated_{name}": float(v) for name, v in zip(ACTION_NAMES, saturation, strict=True)}
     row |= {"replay_size": buffer.size(), "replay_mpc": replay_mpc}
     demos = trainer.demos
-    row |= {"demos_mpc": demos.count("mpc") if demos else 0, "demos_self": demos.count("self") if demos else 0}
+    row |= {f"demos_{source}": demos.count(source) if demos else 0 for source in ("mpc", "self", "guide")}
     return row
 
 

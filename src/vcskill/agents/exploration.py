@@ -41,6 +41,9 @@ class ExplorationMechanism(Protocol):
     def on_stored(self, s: np.ndarray, a: np.ndarray, s_next: np.ndarray, learner: Learner) -> int:
         """A real transition entered R_DDPG; returns how many synthetic transitions were added."""
 
+    def expert_label(self, obs: np.ndarray) -> np.ndarray | None:
+        """The action a guide would take in a state the actor visited (a DAgger label), or None."""
+
 
 class ActorExploration:
     """Plain DDPG, TD3, SAC: the learner's own exploration policy acts in every episode."""
@@ -55,3 +58,6 @@ class ActorExploration:
 
     def on_stored(self, s, a, s_next, learner: Learner) -> int:
         return 0
+
+    def expert_label(self, obs: np.ndarray) -> None:
+        return None

@@ -124,3 +124,6 @@ class ImaginationExploration:
         imagination = self.imagination
         imagination.observe(s, a, s_next)
         return imagination.generate(lambda state: learner.explore(state, imagination.rng), learner.store_synthetic)
+
+    def expert_label(self, obs: np.ndarray) -> None:
+        return None

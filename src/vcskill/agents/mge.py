@@ -134,12 +134,21 @@ class ModelGuidedExploration:
     def act(self, obs: np.ndarray, learner: Learner) -> tuple[np.ndarray, str]:
         """a_t = π^MPC(s_t) + noise while guiding (Algorithm 1), else the learner's exploration."""
         if self.guiding:
-            self.righting = self.upright_above is not None and bool(
-                abs(obs[OBS_DIM] * np.radians(self.task.workspace_angle_deg)) > self.upright_above)
+            self.righting = self._bridged(obs)
             if self.righting:
                 return learner.noisy(upright_action(obs, self.task)), "mpc"
             return learner.noisy(self.plan(obs)), "mpc"
         return learner.explore(obs), "actor"
+
+    def expert_label(self, obs: np.ndarray) -> np.ndarray | None:
+        """With the upright guide: its rotation step for a state beyond its tilt threshold (DAgger,
+        Ross et al. 2011 — the guide labels the states the actor visits), else None."""
+        return upright_action(obs, self.task) if self._bridged(obs) else None
+
+    def _bridged(self, obs: np.ndarray) -> bool:
+        """The upright guide is on and the measured tilt exceeds its threshold."""
+        return self.upright_above is not None and bool(
+            abs(obs[OBS_DIM] * np.radians(self.task.workspace_angle_deg)) > self.upright_above)
 
     def on_stored(self, s, a, s_next, learner: Learner) -> int:
         """R_fitting ← R_fitting ∪ {(s, a, s')}; refit KLMF once R_fitting is full (Algorithm 1).

@@ -267,8 +267,12 @@ class Trainer:
                 stats.stored += 1
                 if self.demos is not None and behaviour.source == "mpc":
                     self.demos.add(step.obs, step.action, "mpc")  # a stored MPC step is a demonstration
-                elif self.demos is not None and config.bc_self_imitation:
-                    own_steps.append((step.obs, step.action))
+                elif self.demos is not None:
+                    if config.bc_self_imitation:
+                        own_steps.append((step.obs, step.action))
+                    label = self.exploration.expert_label(step.obs) if config.mge_guide_labels else None
+                    if label is not None:
+                        self.demos.add(step.obs, label, "guide")  # the guide's answer to where the actor went
                 stats.synthetic += self.exploration.on_stored(step.obs, step.action, step.next_obs, self)
             if buffer.size() >= config.train_starts:
                 model.train(gradient_steps=config.gradient_steps, batch_size=config.batch_size)  # critic, actor
