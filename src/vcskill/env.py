@@ -170,7 +170,7 @@ class PegInHoleEnv(gym.Env):
         obs = normalize_obs(obs_physical, self.task) if self.normalized else obs_physical
         if self.task.observe_tilt:  # the measured tilt, for the learner (TaskConfig.observe_tilt)
             tilt = self.robot.pose[2]
-            obs = np.append(obs, tilt / math.radians(self.task.workspace_angle_deg) if self.normalized else tilt)
+            obs = np.append(obs, tilt / self.task.tilt_scale if self.normalized else tilt)
         return obs.astype(self.dtype)
 
     # --- reset ------------------------------------------------------------------

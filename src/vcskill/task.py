@@ -207,6 +207,11 @@ class TaskConfig:
         )
 
     @property
+    def tilt_scale(self) -> float:
+        """Divide the measured tilt [rad] by this to normalize it (observe_tilt): the workspace angle."""
+        return math.radians(self.workspace_angle_deg)
+
+    @property
     def obs_dim(self) -> int:
         """Length of the env's observation: 13 (eq. 8), 14 with observe_tilt."""
         return OBS_DIM + int(self.observe_tilt)

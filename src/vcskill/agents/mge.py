@@ -50,7 +50,7 @@ def upright_action(obs: np.ndarray, task: TaskConfig) -> np.ndarray:
     the measured tilt, the 14th entry of a normalized observation with ``TaskConfig.observe_tilt``.
     Normalized action (6,).
     """
-    tilt = obs[OBS_DIM] * np.radians(task.workspace_angle_deg)
+    tilt = obs[OBS_DIM] * task.tilt_scale
     reference_w = tilt + obs[2] * task.deviation_scale[2]  # w_d = w + e_w
     pressed = abs(obs[4] * task.force_limit[1]) > 1.0  # |f_y| > 1 N
     step = task.step_limit
@@ -147,8 +147,7 @@ class ModelGuidedExploration:
 
     def _bridged(self, obs: np.ndarray) -> bool:
         """The upright guide is on and the measured tilt exceeds its threshold."""
-        return self.upright_above is not None and bool(
-            abs(obs[OBS_DIM] * np.radians(self.task.workspace_angle_deg)) > self.upright_above)
+        return self.upright_above is not None and bool(abs(obs[OBS_DIM] * self.task.tilt_scale) > self.upright_above)
 
     def on_stored(self, s, a, s_next, learner: Learner) -> int:
         """R_fitting ← R_fitting ∪ {(s, a, s')}; refit KLMF once R_fitting is full (Algorithm 1).
