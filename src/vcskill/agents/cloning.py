@@ -61,7 +61,7 @@ class DemoBuffer:
         """n rows, uniform over the buffer; with ``mpc_share`` > 0 (and both sources present)
         exactly round(mpc_share · n) of them from the MPC's demonstrations, the rest from own
         successes; with ``guide_share`` > 0 (and guide labels present) round(guide_share · n) rows
-        are guide labels and the rest are drawn from the other rows as above."""
+        are guide labels and the rest are drawn uniformly from the other rows (mpc_share then unused)."""
         source = self.source[:self.size()]
         guide = np.flatnonzero(source == SOURCES["guide"]) if guide_share > 0 else np.empty(0, dtype=int)
         if len(guide) and len(guide) < len(source):
@@ -72,7 +72,6 @@ class DemoBuffer:
         elif mpc_share <= 0:
             index = self.rng.integers(0, self.size(), size=n)
         else:
-            source = self.source[:self.size()]
             mpc, own = np.flatnonzero(source == 0), np.flatnonzero(source == 1)
             if len(mpc) == 0 or len(own) == 0:
                 index = self.rng.integers(0, self.size(), size=n)
