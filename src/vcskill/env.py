@@ -50,7 +50,7 @@ from gymnasium import spaces
 from vcskill.reward import is_overload, reward_terms, terminal_reward
 from vcskill.safety import lppr
 from vcskill.sim import PhysicsConfig, StiffnessRobot
-from vcskill.task import ACT_DIM, TaskConfig, denormalize_action, normalize_action, normalize_obs
+from vcskill.task import ACT_DIM, ACTION_NAMES, TaskConfig, denormalize_action, normalize_action, normalize_obs
 
 ON_OVERLOAD_MODES = ("recover", "continue")
 MAX_LPPR_ROUNDS = 5
@@ -122,8 +122,7 @@ class PegInHoleEnv(gym.Env):
             raise ValueError(f"action must have shape ({ACT_DIM},), got {action.shape}")
         bad = ~np.isfinite(action)
         if bad.any():
-            names = ["dx_d", "dy_d", "dw_d", "k_x", "k_y", "k_w"]
-            raise ValueError(f"action has non-finite entries: {[names[i] for i in np.flatnonzero(bad)]}")
+            raise ValueError(f"action has non-finite entries: {[ACTION_NAMES[i] for i in np.flatnonzero(bad)]}")
         low, high = self.action_space.low.astype(float), self.action_space.high.astype(float)
         clipped_action = np.clip(action, low, high)
         # float32 round-off of the bounds is not clipping

@@ -26,6 +26,8 @@ OBS_SLICES = {
 }
 OBS_DIM = 13
 ACT_DIM = 6
+ACTION_NAMES = ("dx_d", "dy_d", "dw_d", "k_x", "k_y", "k_w")
+"""The action's entries, eq. (2): [Δx_d, Δy_d, Δw_d, k_x, k_y, k_w]."""
 
 
 class ConfigError(UsageError):
@@ -106,7 +108,7 @@ class TaskConfig:
     observe_tilt: bool = False
     """Append the measured tilt w of the peg (forward kinematics, against the hole's axis;
     normalized by workspace_angle_deg) to observation (8) as a 14th entry, for the learner only —
-    the models and the planner see (8). Not the paper's (False); docs/task.md, "Full range"."""
+    the models and the planner see (8). Not the paper's (False); docs/task.md, "Observation"."""
     force_noise_N: float = 0.0
     """Standard deviation of Gaussian noise on the sensed force (torque noise scales by
     torque_limit/force_limit)."""

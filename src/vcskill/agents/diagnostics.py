@@ -24,12 +24,12 @@ import numpy as np
 import torch as th
 
 from vcskill.files import atomic_write_text
+from vcskill.task import ACTION_NAMES
 
 DIAGNOSTICS_FILE = "diagnostics.csv"
 SATURATION = 0.95
 RECENT_STATES = 1000
 """Replay states the saturation is measured on (the most recent)."""
-ACTION_NAMES = ("dx_d", "dy_d", "dw_d", "k_x", "k_y", "k_w")
 
 
 def actor_saturation(model, obs: np.ndarray, threshold: float = SATURATION) -> np.ndarray:

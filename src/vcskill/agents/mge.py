@@ -14,13 +14,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from vcskill.agents.config import MPC_SETTINGS
 from vcskill.agents.exploration import Learner
 from vcskill.models import KalmanLocalModel, SpringPrior
 from vcskill.models.base import LocalModel
 from vcskill.planning import MPCPolicy, TaskCost
 from vcskill.task import OBS_DIM, TaskConfig, normalize_action
-
-MPC_SETTINGS = ("exploration", "paper")
 
 #: The MPC settings MGE explores with. Tuned on closed-loop trials with seeds 100-104, not on the
 #: evaluation seeds (docs/planning.md).
@@ -38,8 +37,13 @@ EXPLORATION_ETA = (0.99, 0.5, 0.99)
 
 
 UPRIGHT_STIFFNESS = (1000.0, 2000.0, 100.0)
-"""(k_x, k_y, k_w) while the guide rotates a tilted peg upright: stiff in w (the lift-and-rotate
-baseline's rotate phase)."""
+"""(k_x, k_y, k_w) [N/m, N/m, N·m/rad] while a tilted peg is rotated upright, stiff in w: MGE's
+upright guide and the lift-and-rotate baseline's rotate phase."""
+
+
+def measured_tilt(obs: np.ndarray, task: TaskConfig) -> float:
+    """The peg's tilt w [rad] from a normalized observation with ``TaskConfig.observe_tilt`` (entry 13)."""
+    return float(obs[OBS_DIM]) * task.tilt_scale
 
 
 def upright_action(obs: np.ndarray, task: TaskConfig) -> np.ndarray:
@@ -50,8 +54,7 @@ def upright_action(obs: np.ndarray, task: TaskConfig) -> np.ndarray:
     the measured tilt, the 14th entry of a normalized observation with ``TaskConfig.observe_tilt``.
     Normalized action (6,).
     """
-    tilt = obs[OBS_DIM] * task.tilt_scale
-    reference_w = tilt + obs[2] * task.deviation_scale[2]  # w_d = w + e_w
+    reference_w = measured_tilt(obs, task) + obs[2] * task.deviation_scale[2]  # w_d = w + e_w
     pressed = abs(obs[4] * task.force_limit[1]) > 1.0  # |f_y| > 1 N
     step = task.step_limit
     delta = np.array([0.0, step[1] if pressed else 0.0, np.clip(-reference_w, -step[2], step[2])])
@@ -113,8 +116,6 @@ class ModelGuidedExploration:
         """Actions planned so far."""
         self.guiding = False
         """Whether the MPC acts in the current episode."""
-        self.righting = False
-        """Whether the last guided action was the upright guide's rotation (not the MPC's)."""
 
     def _planner(self) -> MPCPolicy:
         if self.settings == "exploration":
@@ -134,8 +135,7 @@ class ModelGuidedExploration:
     def act(self, obs: np.ndarray, learner: Learner) -> tuple[np.ndarray, str]:
         """a_t = π^MPC(s_t) + noise while guiding (Algorithm 1), else the learner's exploration."""
         if self.guiding:
-            self.righting = self._bridged(obs)
-            if self.righting:
+            if self._bridged(obs):
                 return learner.noisy(upright_action(obs, self.task)), "mpc"
             return learner.noisy(self.plan(obs)), "mpc"
         return learner.explore(obs), "actor"
@@ -147,12 +147,12 @@ class ModelGuidedExploration:
 
     def _bridged(self, obs: np.ndarray) -> bool:
         """The upright guide is on and the measured tilt exceeds its threshold."""
-        return self.upright_above is not None and bool(abs(obs[OBS_DIM] * self.task.tilt_scale) > self.upright_above)
+        return self.upright_above is not None and abs(measured_tilt(obs, self.task)) > self.upright_above
 
     def on_stored(self, s, a, s_next, learner: Learner) -> int:
         """R_fitting ← R_fitting ∪ {(s, a, s')}; refit KLMF once R_fitting is full (Algorithm 1).
         The upright guide's rotation steps are stored for the learner but kept out of R_fitting."""
-        if self.guiding and not self.righting:  # the upright guide's rotation steps would mislead the fit
+        if self.guiding and not self._bridged(s):  # s was the guide's rotation: it would mislead the fit
             self.mpc.observe(s[:OBS_DIM], a, s_next[:OBS_DIM])
             if self.model.ready:
                 self.model.refit()

@@ -17,14 +17,16 @@ import numpy as np
 import torch as th
 from stable_baselines3.td3.policies import Actor, TD3Policy
 
+from vcskill.task import OBS_DIM
+
 OBS_FLIP = (0, 2, 3, 5, 6, 8, 9, 11)
 """Observation entries that change sign under the mirror (x and w of e, f, Δf, Δx)."""
 ACT_FLIP = (0, 2)
 """Action entries that change sign under the mirror (Δx_d, Δw_d)."""
 
-OBS_SIGN = np.ones(14, dtype=np.float32)
+OBS_SIGN = np.ones(OBS_DIM + 1, dtype=np.float32)
 OBS_SIGN[list(OBS_FLIP)] = -1.0
-OBS_SIGN[13] = -1.0  # the measured tilt w of TaskConfig.observe_tilt, when present
+OBS_SIGN[OBS_DIM] = -1.0  # the measured tilt w of TaskConfig.observe_tilt, when present
 ACT_SIGN = np.ones(6, dtype=np.float32)
 ACT_SIGN[list(ACT_FLIP)] = -1.0
 

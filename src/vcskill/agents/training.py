@@ -324,13 +324,17 @@ class Trainer:
         (outcomes, first observations, discounted returns), the last two for the Q diagnostics."""
         if self._eval_env is None:
             self._eval_env = PegInHoleEnv(self.config.task, on_overload="recover")
-        steps: list[list[Step]] = []
-        outcomes = evaluate_starts(self.deterministic_policy, self._eval_env, self._eval_starts,
-                                   on_step=lambda step: (steps.append([]) if step.t == 0 else None,
-                                                         steps[-1].append(step)))
         gamma = self.config.gamma
-        returns = [sum(gamma ** s.t * s.reward for s in episode) for episode in steps]
-        return outcomes, [episode[0].obs for episode in steps], returns
+        first_obs, returns = [], []
+
+        def add(step: Step) -> None:  # per episode: its first observation and discounted return
+            if step.t == 0:
+                first_obs.append(step.obs)
+                returns.append(0)
+            returns[-1] += gamma ** step.t * step.reward
+
+        outcomes = evaluate_starts(self.deterministic_policy, self._eval_env, self._eval_starts, on_step=add)
+        return outcomes, first_obs, returns
 
     def _log(self, record: EpisodeRecord) -> None:
         logger = self.model.logger

@@ -20,6 +20,8 @@ from urllib.parse import urlsplit
 
 import numpy as np
 
+from vcskill.task import ACTION_NAMES
+
 PROTOCOL_VERSION = 1
 """Bumped on any incompatible change of the messages below."""
 MAX_MESSAGE_BYTES = 65536
@@ -31,7 +33,6 @@ DEFAULT_WATCHDOG_S = 2.0
 """No command for this long after the last reply while the robot is armed → hold (x_d ← x)."""
 TOKEN_ENV_VAR = "VCSKILL_ROBOT_TOKEN"
 """Environment variable read for the token when none is passed explicitly."""
-ACTION_NAMES = ("dx_d", "dy_d", "dw_d", "k_x", "k_y", "k_w")
 RESET_OPTION_KEYS = ("angle_deg", "offset_mm", "fresh")
 MAX_ID_CHARS = 64
 MAX_SEED = 2**64

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vcskill.agents.mge import exploration_mpc
+from vcskill.agents.mge import UPRIGHT_STIFFNESS, exploration_mpc
 from vcskill.env import start_height
 from vcskill.task import TaskConfig, normalize_action
 
@@ -61,7 +61,7 @@ class RecoveryHeuristic(_Scripted):
     tilt_tolerance_deg: float = 0.25
     clearance_mm: float = 0.3
     push_stiffness: tuple[float, float, float] = (1000.0, 2000.0, 5.0)
-    rotate_stiffness: tuple[float, float, float] = (1000.0, 2000.0, 100.0)
+    rotate_stiffness: tuple[float, float, float] = UPRIGHT_STIFFNESS
 
     def reset(self) -> None:
         self._phase = "push"

@@ -3,7 +3,8 @@
 Every controller meets the starts of :func:`vcskill.rollout.table2_starts`: at each tilt
 magnitude θ, mirror pairs (+θ, o) and (−θ, −o) with seeded hidden offsets, so every method meets
 the same starts and both signs of tilt are tested. Trials are stored as
-``EpisodeOutcome.as_dict()``; :func:`success_by_angle` reports them per |θ| and per sign.
+``EpisodeOutcome.as_dict()``; :func:`success_by_angle` reports them per |θ| (the per-sign
+table is ``vcskill.experiments.analysis``'s).
 """
 
 from __future__ import annotations
@@ -33,15 +34,11 @@ def table2_trials(env, controller: Controller, angles: Sequence[float], trials: 
                                                                                  trials, seed)]
 
 
-def success_by_angle(trials: list[dict], sign: int = 0) -> dict[float, float]:
-    """Share of successful trials per |e_w|; ``sign`` +1 or −1 keeps only that sign of tilt
-    (a 0° trial counts as both)."""
+def success_by_angle(trials: list[dict]) -> dict[float, float]:
+    """Share of successful trials per |e_w| (both signs together)."""
     by_angle: dict[float, list[bool]] = {}
     for t in trials:
-        angle = t["angle_deg"]
-        if sign and angle * sign < 0:
-            continue
-        by_angle.setdefault(abs(angle), []).append(t["success"])
+        by_angle.setdefault(abs(t["angle_deg"]), []).append(t["success"])
     return {a: float(np.mean(v)) for a, v in sorted(by_angle.items())}
 
 
