@@ -327,16 +327,16 @@ class SimServer:
             except OSError:
                 pass
             conn = _Connection(sock, _peer_name(peer), _peer_host(peer), LineReader(sock, self.max_message_bytes))
-            with self._lock:
+            conn.thread = threading.Thread(target=self._serve_connection, args=(conn,),
+                                           name=f"vcskill-conn-{conn.peer}", daemon=True)
+            with self._lock:  # published with its thread started: shutdown() may join it at once
                 victim = self._make_room()
                 self._connections.add(conn)
                 self.connections_served += 1
+                conn.thread.start()
             if victim is not None:
                 self._refusals.warning("too many connections without hello (limit %d): closing the oldest, "
                                        "from %s, for a new one from %s", self.max_pending, victim.peer, conn.peer)
-            conn.thread = threading.Thread(target=self._serve_connection, args=(conn,),
-                                           name=f"vcskill-conn-{conn.peer}", daemon=True)
-            conn.thread.start()
 
     def _make_room(self) -> _Connection | None:
         """Under the lock, before a new connection is added: if the peers that have not said hello
