@@ -75,14 +75,16 @@ def test_paper_preset_turns_every_new_mechanism_off():
 def test_paper_preset_reproduces_the_log_of_the_code_before_the_recipe(tmp_path, monkeypatch, method):
     """tests/data/paper-*-seed0-10ep.csv were written by the code before issue 11 (commit 7f55e77,
     `vcskill train --method M --episodes 10 --seed 0 --eval-every 5`). The paper preset writes the same
-    bytes — with the settling refinement turned off, the one physics change since (docs/task.md)."""
+    bytes — with the settling refinement and the retry turned off, the physics changes since
+    (docs/task.md); in this run a step fails and is retried."""
     import functools
     from pathlib import Path
 
     from vcskill.agents import train
     from vcskill.sim import PhysicsConfig
 
-    monkeypatch.setattr("vcskill.sim.robot.PhysicsConfig", functools.partial(PhysicsConfig, settle_refine_after=10**9))
+    monkeypatch.setattr("vcskill.sim.robot.PhysicsConfig", functools.partial(PhysicsConfig, settle_refine_after=10**9,
+                                                                           settle_retry_factor=1))
     config = TrainConfig.from_preset("paper", method=method, episodes=10, seed=0, eval_every=5, tensorboard=False)
     train(config, tmp_path / "run", plot=False)
     golden = Path(__file__).parent / "data" / f"paper-{method}-seed0-10ep.csv"

@@ -3,6 +3,8 @@
 Each test states the numbers it checks in its assertion messages.
 """
 
+import math
+
 import numpy as np
 import pytest
 from tests.conftest import physical_step
@@ -189,3 +191,53 @@ def test_a_creeping_compliant_step_gets_its_rescue_budget():
     assert ends[0]["sim_error"] and ends[0]["residual"] > 0.5
     rescued = ends[PhysicsConfig().settle_rescue_substeps]
     assert rescued["sim_error"] is None and rescued["residual"] < 1e-3, rescued["residual"]
+
+
+# A learned policy's Table II episode from +5° (DDPG, evaluation seed 6, hole offset −0.278 mm):
+# pushed down hard (k_y ≈ 4000 N/m) with a soft hinge, the bridged peg tips over the wall's edge in
+# its last step; at the 1 ms step the contact fell into a limit cycle that the refinement never left.
+_TIPPING_ACTIONS = [
+    [0.0, -0.9906652569770813, 0.0, -0.9897170662879944, 0.9830352663993835, -0.9745752811431885],
+    [0.0, -0.9947819709777832, 0.0, -0.9939613938331604, 0.9908628463745117, -0.9779809713363647],
+    [0.0, -0.9951255321502686, 0.0, -0.9943331480026245, 0.9913804531097412, -0.9790984392166138],
+    [-0.029956817626953125, -0.994455099105835, 0.06599383056163788, -0.9935705661773682, 0.9900157451629639,
+     -0.9796454906463623],
+    [-0.021580427885055542, -0.9943323731422424, 0.054314061999320984, -0.9937208294868469, 0.988939642906189,
+     -0.9831075072288513],
+    [-0.015729203820228577, -0.9955428838729858, 0.04174885153770447, -0.9950053691864014, 0.990949273109436,
+     -0.9861409664154053],
+    [-0.012489527463912964, -0.996518075466156, 0.03404056280851364, -0.9960613250732422, 0.9926081895828247,
+     -0.9887410402297974],
+    [-0.016658127307891846, -0.9973331093788147, 0.04960382729768753, -0.9969462752342224, 0.994057834148407,
+     -0.9909679889678955],
+    [-0.029623061418533325, -0.9980096817016602, 0.07371772825717926, -0.9976651668548584, 0.9952672123908997,
+     -0.9928270578384399],
+    [-0.04955156147480011, -0.9985671043395996, 0.10977031290531158, -0.998275637626648, 0.9963050484657288,
+     -0.9944177865982056],
+    [-0.07407526671886444, -0.9990495443344116, 0.1543046534061432, -0.9988185167312622, 0.9972789287567139,
+     -0.9958587884902954],
+]
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_a_step_that_would_fail_is_run_again_at_a_finer_step(sign):
+    """The last step of the tipping episode ends out of equilibrium after its budget and rescue
+    (residual ≈ 28 N) without the retry; run again from its start at timestep/4 it follows the peg
+    over the edge: in equilibrium (residual < 0.5 N), tilted past the 15° workspace bound — the
+    episode ends out of the workspace, the physical outcome, not a simulation error. Every earlier
+    step settled and is bit for bit the same with and without the retry. Mirror start: same story."""
+    from vcskill.sim import PhysicsConfig
+
+    runs = {}
+    for factor in (1, PhysicsConfig().settle_retry_factor):
+        env = PegInHoleEnv(physics=PhysicsConfig(settle_retry_factor=factor))
+        env.reset(seed=0, options={"angle_deg": sign * 5.0, "offset_mm": -sign * 0.2781242614199082})
+        mirror = np.array([sign, 1.0, sign, 1.0, 1.0, 1.0], dtype=np.float32)
+        infos = [env.step(np.array(a, dtype=np.float32) * mirror)[4] for a in _TIPPING_ACTIONS]
+        runs[factor] = infos
+    failed, retried = runs[1][-1], runs[PhysicsConfig().settle_retry_factor][-1]
+    assert failed["sim_error"] and failed["residual"] > 10.0, failed["residual"]
+    assert retried["sim_error"] is None and retried["residual"] < 0.5, retried["residual"]
+    assert retried["out_of_workspace"] and abs(math.degrees(retried["pose"][2])) > 15.0
+    for before, after in zip(runs[1][:-1], runs[PhysicsConfig().settle_retry_factor][:-1], strict=True):
+        assert np.array_equal(before["pose"], after["pose"]) and before["substeps"] == after["substeps"]

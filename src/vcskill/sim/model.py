@@ -56,6 +56,12 @@ class PhysicsConfig:
     """Fine substeps a step may add after its budget when it is still out of equilibrium (residual
     above settle_residual_tol), which would otherwise end the episode with a simulation error: a
     peg with k_x ≈ k_w ≈ 0 creeps for longer than 2 s (learned policies at 2–9°, docs/task.md)."""
+    settle_retry_factor: int = 4
+    """A step that still ends out of equilibrium (or diverged) after its budget and rescue is run again
+    from its start at ``timestep / settle_retry_factor`` for the same simulated time (1 = never). A peg
+    tipping over a wall's edge under a strong push can fall into a contact limit cycle at the 1 ms step
+    that the later refinement no longer leaves (DDPG, 5°: residual 28 N after 7000 substeps); from the
+    step's start the finer step follows the peg's real motion (docs/task.md)."""
     settle_residual_tol: float = 0.5
     """A step that hits the cap is still accepted when its equilibrium residual is below this
     [N or N·m] (slow stick-slip creep); above it the step "does not settle" (sim_error)."""

@@ -18,6 +18,9 @@ import numpy as np
 from vcskill.sim.model import PhysicsConfig, build_model
 from vcskill.task import TaskConfig
 
+_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
+"""The state a control step starts from (qpos, qvel, act, ctrl, …): what a retry restores."""
+
 
 @dataclass
 class SettleResult:
@@ -40,6 +43,9 @@ class SettleResult:
     """Deepest contact penetration at the end [m] (0 without contact)."""
     contact_wrench: np.ndarray
     """Summed contact (constraint) wrench on the peg in joint coordinates."""
+    retried: bool = False
+    """The step was run again from its start at the retry step (PhysicsConfig.settle_retry_factor);
+    ``substeps`` counts both runs."""
 
 
 class StiffnessRobot:
@@ -136,13 +142,37 @@ class StiffnessRobot:
         self._set_stiffness(np.asarray(stiffness, dtype=float))
         self.reference = np.asarray(reference, dtype=float).copy()
         self.data.ctrl[:3] = self.reference
+        retry = p.settle_retry_factor > 1
+        if retry:
+            start = np.empty(mujoco.mj_stateSize(self.model, _STATE))
+            mujoco.mj_getState(self.model, self.data, start, _STATE)
+        result = self._settle(p.timestep, refine=True)
+        if retry and (result.diverged or (not result.settled and result.residual > p.settle_residual_tol)):
+            # a step that would fail: once more from its start, at a finer step throughout (PhysicsConfig)
+            mujoco.mj_setState(self.model, self.data, start, _STATE)
+            first = result
+            result = self._settle(p.timestep / p.settle_retry_factor, refine=False)
+            result.substeps += first.substeps
+            result.retried = True
+        return result
+
+    def _settle(self, timestep: float, refine: bool) -> SettleResult:
+        """Substeps at ``timestep`` until at rest. refine: the base schedule (finer step after
+        settle_refine_after, rescue extension); without it one step for the base schedule's whole time."""
+        p = self.physics
         peak = np.abs(self.sensed_wrench())
         substeps, settled, diverged = 0, False, False
         # the budget in fine substeps: a base substep costs settle_refine_factor, a fine one 1
         budget, cost, spent = p.settle_max_substeps * p.settle_refine_factor, p.settle_refine_factor, 0
+        if not refine:
+            # the simulated time of the base schedule with its rescue, in substeps of ``timestep``
+            cost = 1
+            budget = round((p.settle_max_substeps * p.timestep
+                            + p.settle_rescue_substeps * p.timestep / p.settle_refine_factor) / timestep)
         limit = budget
+        self.model.opt.timestep = timestep
         while spent < limit:
-            if cost > 1 and substeps >= p.settle_refine_after:
+            if refine and cost > 1 and substeps >= p.settle_refine_after:
                 # not settled yet: a chattering contact settles at a finer step (PhysicsConfig)
                 self.model.opt.timestep, cost = p.timestep / p.settle_refine_factor, 1
             mujoco.mj_step(self.model, self.data, nstep=p.settle_chunk)
@@ -158,7 +188,7 @@ class StiffnessRobot:
                 if np.all(np.abs(self.data.act[:3] - self.reference) < 1e-3 * self._speed_tol):
                     settled = True
                     break
-            if spent >= limit == budget and self._residual() > p.settle_residual_tol:
+            if refine and spent >= limit == budget and self._residual() > p.settle_residual_tol:
                 # out of budget and out of equilibrium, which would fail the step: a last extension
                 limit = budget + p.settle_rescue_substeps
         self.model.opt.timestep = p.timestep
