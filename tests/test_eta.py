@@ -113,7 +113,8 @@ def test_train_config_option_and_exploration_model():
     from vcskill.task import ConfigError
 
     config = TrainConfig(model_eta_online=True)
-    assert TrainConfig.from_toml(config.to_toml()) == config and not TrainConfig().model_eta_online
+    assert TrainConfig.from_toml(config.to_toml()) == config and TrainConfig().model_eta_online
+    assert not TrainConfig.from_preset("paper").model_eta_online
     with pytest.raises(ConfigError, match="model_eta_online"):
         TrainConfig(model_eta_online="yes")
     model = exploration_model(TASK, eta_online=True)

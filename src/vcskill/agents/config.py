@@ -37,7 +37,7 @@ ON_OVERLOAD = ("recover", "continue")
 #: recipe). Fields not listed are the same in both.
 PRESETS: dict[str, dict] = {
     "paper": dict(actor_noise_scale=1.0, bc_weight=0.0, bc_self_imitation=False, symmetric_actor=False,
-                  n_step_returns=1, keep_best_policy=False, consolidate_lr_factor=1.0),
+                  n_step_returns=1, keep_best_policy=False, consolidate_lr_factor=1.0, model_eta_online=False),
     "default": {},
     # beyond the paper: a user's real ±9° uncertainty (docs/agents.md, "Full range")
     "full-range": dict(task={"train_angle_range_deg": 9.0, "observe_tilt": True}, mge_upright_above_deg=3.0,
@@ -130,10 +130,11 @@ class TrainConfig:
     """'exploration': the planner of ``vcskill.agents.mge.exploration_mpc`` (stiffness floor, trust
     region, eq. (6) energy term; docs/planning.md); 'paper': the bare cost −r of eq. (10, 11) with
     the stiffness floor ``mpc_min_stiffness`` (0 = the paper's box)."""
-    model_eta_online: bool = False
+    model_eta_online: bool = True
     """MGE's exploration KLMF estimates the clamping probabilities η of the prior (13) online from
     R_fitting (``vcskill.models.eta``: realized/commanded motion per DOF, shrunk toward the constant
-    η, reset with R_fitting each episode); False = the constant η (the paper's)."""
+    η, reset with R_fitting each episode); False = the constant η (the paper's). Chosen on tuning
+    seeds 110–129: 20/20 delivered policies insert from every θ ∈ −3…3° against 18/20 (docs/agents.md)."""
     mge_upright_above_deg: float = 0.0
     """MGE's guide rotates the peg upright while its measured tilt exceeds this, then the MPC
     inserts (needs task.observe_tilt; 0 = the MPC alone, the paper's). The full-range preset uses

@@ -29,7 +29,7 @@ METHOD_LABELS = {
     "imr-sac": "SAC-ImR",
     "mge-warm": "DDPG-MGE + warm start",
     "imr-x": "DDPG-ImR, MGE's KLMF",
-    "mge-eta": "DDPG-MGE, η online",
+    "mge-no-eta": "DDPG-MGE − η online",
     "mge-paper": "DDPG-MGE, paper preset",
     "ddpg-paper": "DDPG, paper preset",
     "imr-paper": "DDPG-ImR, paper preset",
@@ -46,7 +46,7 @@ METHOD_LABELS = {
 }
 #: Sweep names that are a method plus TrainConfig overrides (not in the paper: our variants).
 VARIANTS = {"mge-warm": ("mge", {"mge_warmup_steps": 3000}), "imr-x": ("imr", {"imr_model": "exploration"}),
-            "mge-eta": ("mge", {"model_eta_online": True}),
+            "mge-no-eta": ("mge", {"model_eta_online": False}),
             **{f"{m}-paper": (m, PRESETS["paper"]) for m in ("mge", "ddpg", "imr", "td3", "sac")},
             # the default recipe with one of its departures from the paper turned off (docs/results.md)
             "mge-no-bc": ("mge", {"bc_weight": 0.0}), "mge-no-si": ("mge", {"bc_self_imitation": False}),
