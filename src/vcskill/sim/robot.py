@@ -67,6 +67,7 @@ class StiffnessRobot:
         )
         self.reference = np.zeros(3)
         self.stiffness = np.zeros(3)
+        self._step_start = np.empty(mujoco.mj_stateSize(self.model, _STATE))
 
     def _hinge_inertia(self) -> float:
         # the inertial frame sits on the hinge (model.py), so this is the inertia about the hinge axis
@@ -144,12 +145,11 @@ class StiffnessRobot:
         self.data.ctrl[:3] = self.reference
         retry = p.settle_retry_factor > 1
         if retry:
-            start = np.empty(mujoco.mj_stateSize(self.model, _STATE))
-            mujoco.mj_getState(self.model, self.data, start, _STATE)
+            mujoco.mj_getState(self.model, self.data, self._step_start, _STATE)
         result = self._settle(p.timestep, refine=True)
         if retry and (result.diverged or (not result.settled and result.residual > p.settle_residual_tol)):
             # a step that would fail: once more from its start, at a finer step throughout (PhysicsConfig)
-            mujoco.mj_setState(self.model, self.data, start, _STATE)
+            mujoco.mj_setState(self.model, self.data, self._step_start, _STATE)
             first = result
             result = self._settle(p.timestep / p.settle_retry_factor, refine=False)
             result.substeps += first.substeps
