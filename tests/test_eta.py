@@ -112,7 +112,7 @@ def test_train_config_option_and_exploration_model():
     from vcskill.agents.mge import EXPLORATION_ETA, exploration_model
     from vcskill.task import ConfigError
 
-    config = TrainConfig(model_eta_online=True)
+    config = TrainConfig(model_eta_online=False)
     assert TrainConfig.from_toml(config.to_toml()) == config and TrainConfig().model_eta_online
     assert not TrainConfig.from_preset("paper").model_eta_online
     with pytest.raises(ConfigError, match="model_eta_online"):

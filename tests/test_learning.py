@@ -75,8 +75,8 @@ def test_paper_preset_turns_every_new_mechanism_off():
 def test_paper_preset_reproduces_the_log_of_the_code_before_the_recipe(tmp_path, monkeypatch, method):
     """tests/data/paper-*-seed0-10ep.csv were written by the code before issue 11 (commit 7f55e77,
     `vcskill train --method M --episodes 10 --seed 0 --eval-every 5`). The paper preset writes the same
-    bytes — with the settling refinement and the retry turned off, the physics changes since
-    (docs/task.md); in this run a step fails and is retried."""
+    bytes — with the settling refinement and the retry turned off, the physics changes since that
+    alter these runs (docs/task.md; without the retry off, a failing step of the MGE run differs)."""
     import functools
     from pathlib import Path
 

@@ -238,6 +238,8 @@ def test_a_step_that_would_fail_is_run_again_at_a_finer_step(sign):
     failed, retried = runs[1][-1], runs[PhysicsConfig().settle_retry_factor][-1]
     assert failed["sim_error"] and failed["residual"] > 10.0, failed["residual"]
     assert retried["sim_error"] is None and retried["residual"] < 0.5, retried["residual"]
+    assert retried["retried"] and not failed["retried"] and retried["substeps"] > failed["substeps"]
     assert retried["out_of_workspace"] and abs(math.degrees(retried["pose"][2])) > 15.0
+    assert env.unwrapped.robot.model.opt.timestep == PhysicsConfig().timestep  # restored after the retry
     for before, after in zip(runs[1][:-1], runs[PhysicsConfig().settle_retry_factor][:-1], strict=True):
         assert np.array_equal(before["pose"], after["pose"]) and before["substeps"] == after["substeps"]

@@ -308,7 +308,7 @@ class PegInHoleEnv(gym.Env):
         info.update(
             success=bool(success), overload=overload, out_of_workspace=bool(out), lppr_active=lppr_active,
             reward_terms=terms, sim_error=sim_error, settled=result.settled, substeps=result.substeps,
-            residual=result.residual, penetration_um=result.penetration * 1e6,
+            residual=result.residual, penetration_um=result.penetration * 1e6, retried=result.retried,
         )
         self._last_info = info
         return self._emit(obs), reward, terminated, truncated, info
@@ -317,7 +317,7 @@ class PegInHoleEnv(gym.Env):
         """Why a settled step cannot be trusted, or None."""
         if result.diverged:
             return "the simulation diverged"
-        if not result.settled and result.residual > self.robot.physics.settle_residual_tol:
+        if result.failed(self.robot.physics.settle_residual_tol):
             return f"the step did not settle (residual {result.residual:.3g} after {result.substeps} substeps)"
         return None
 

@@ -40,9 +40,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--token", help="the robot's access token (default: $VCSKILL_ROBOT_TOKEN; never saved)")
     parser.add_argument("--preset", choices=["default", "paper", "full-range"],
                         help="'default': the measured recipe (BC on the MPC's data + self-imitation, symmetric "
-                             "actor, actor noise 0.1, actor frozen once learned, MGE's model estimating η online; "
-                             "docs/agents.md); 'paper': the paper's literal Algorithm 1; 'full-range': the default trained on tilts of ±9° "
-                             "with the measured tilt as an extra input and a guide that rotates the peg upright")
+                             "actor, actor noise 0.1, actor frozen once learned, MGE's model estimating η "
+                             "online; docs/agents.md); 'paper': the paper's literal Algorithm 1; 'full-range': "
+                             "the default trained on tilts of ±9° with the measured tilt as an extra input and a "
+                             "guide that rotates the peg upright")
     parser.add_argument("--no-tensorboard", action="store_true", help="do not write TensorBoard events")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 

@@ -37,6 +37,7 @@ class SettleResult:
     diverged: bool
     """The simulation produced non-finite or absurd states."""
     substeps: int
+    """Substeps simulated; a retried step counts both runs (of the base and of the retry timestep)."""
     residual: float
     """|K (x_d − x) + contact wrench|_∞ at the end: ≈ 0 when in quasi-static equilibrium."""
     penetration: float
@@ -44,8 +45,12 @@ class SettleResult:
     contact_wrench: np.ndarray
     """Summed contact (constraint) wrench on the peg in joint coordinates."""
     retried: bool = False
-    """The step was run again from its start at the retry step (PhysicsConfig.settle_retry_factor);
-    ``substeps`` counts both runs."""
+    """The step was run again from its start at the retry timestep (PhysicsConfig.settle_retry_factor)."""
+
+    def failed(self, residual_tol: float) -> bool:
+        """The step cannot be trusted: it diverged, or ended out of equilibrium (not at rest, and its
+        residual above ``residual_tol``)."""
+        return self.diverged or (not self.settled and self.residual > residual_tol)
 
 
 class StiffnessRobot:
@@ -146,52 +151,56 @@ class StiffnessRobot:
         retry = p.settle_retry_factor > 1
         if retry:
             mujoco.mj_getState(self.model, self.data, self._step_start, _STATE)
-        result = self._settle(p.timestep, refine=True)
-        if retry and (result.diverged or (not result.settled and result.residual > p.settle_residual_tol)):
+        result = self._settle(p.timestep)
+        if retry and result.failed(p.settle_residual_tol):
             # a step that would fail: once more from its start, at a finer step throughout (PhysicsConfig)
             mujoco.mj_setState(self.model, self.data, self._step_start, _STATE)
             first = result
-            result = self._settle(p.timestep / p.settle_retry_factor, refine=False)
+            result = self._settle(p.timestep / p.settle_retry_factor, retry=True)
             result.substeps += first.substeps
             result.retried = True
         return result
 
-    def _settle(self, timestep: float, refine: bool) -> SettleResult:
-        """Substeps at ``timestep`` until at rest. refine: the base schedule (finer step after
-        settle_refine_after, rescue extension); without it one step for the base schedule's whole time."""
+    def _settle(self, timestep: float, retry: bool = False) -> SettleResult:
+        """Substeps until the peg is at rest. The base schedule (retry=False): ``timestep``, a finer
+        step after settle_refine_after, and the rescue extension if it would fail. A retry: ``timestep``
+        throughout, for the base schedule's whole simulated time (rescue included), no extension."""
         p = self.physics
         peak = np.abs(self.sensed_wrench())
         substeps, settled, diverged = 0, False, False
-        # the budget in fine substeps: a base substep costs settle_refine_factor, a fine one 1
-        budget, cost, spent = p.settle_max_substeps * p.settle_refine_factor, p.settle_refine_factor, 0
-        if not refine:
-            # the simulated time of the base schedule with its rescue, in substeps of ``timestep``
-            cost = 1
-            budget = round((p.settle_max_substeps * p.timestep
-                            + p.settle_rescue_substeps * p.timestep / p.settle_refine_factor) / timestep)
-        limit = budget
+        if retry:
+            budget, cost = round((p.settle_max_substeps * p.timestep
+                                  + p.settle_rescue_substeps * p.timestep / p.settle_refine_factor) / timestep), 1
+        else:
+            # the budget in refined substeps: a base substep costs settle_refine_factor, a refined one 1
+            budget, cost = p.settle_max_substeps * p.settle_refine_factor, p.settle_refine_factor
+        limit, spent = budget, 0
         self.model.opt.timestep = timestep
-        while spent < limit:
-            if refine and cost > 1 and substeps >= p.settle_refine_after:
-                # not settled yet: a chattering contact settles at a finer step (PhysicsConfig)
-                self.model.opt.timestep, cost = p.timestep / p.settle_refine_factor, 1
-            mujoco.mj_step(self.model, self.data, nstep=p.settle_chunk)
-            substeps += p.settle_chunk
-            spent += cost * p.settle_chunk
-            qpos, qvel = self.data.qpos[:3], self.data.qvel[:3]
-            if not (np.all(np.isfinite(qpos)) and np.all(np.isfinite(qvel))) or np.any(np.abs(qpos[:2]) > 1.0):
-                diverged = True
-                break
-            peak = np.maximum(peak, np.abs(self.stiffness * (self.data.act[:3] - qpos)))
-            if substeps >= p.settle_min_substeps and np.all(np.abs(qvel) < self._speed_tol):
-                # at rest and the reference filter has caught up with x_d
-                if np.all(np.abs(self.data.act[:3] - self.reference) < 1e-3 * self._speed_tol):
-                    settled = True
+        try:
+            while spent < limit:
+                if not retry and cost > 1 and substeps >= p.settle_refine_after:
+                    # not settled yet: a chattering contact settles at a finer step (PhysicsConfig)
+                    self.model.opt.timestep, cost = p.timestep / p.settle_refine_factor, 1
+                mujoco.mj_step(self.model, self.data, nstep=p.settle_chunk)
+                substeps += p.settle_chunk
+                spent += cost * p.settle_chunk
+                qpos, qvel = self.data.qpos[:3], self.data.qvel[:3]
+                if not (np.all(np.isfinite(qpos)) and np.all(np.isfinite(qvel))) or np.any(np.abs(qpos[:2]) > 1.0):
+                    diverged = True
                     break
-            if refine and spent >= limit == budget and self._residual() > p.settle_residual_tol:
-                # out of budget and out of equilibrium, which would fail the step: a last extension
-                limit = budget + p.settle_rescue_substeps
-        self.model.opt.timestep = p.timestep
+                peak = np.maximum(peak, np.abs(self.stiffness * (self.data.act[:3] - qpos)))
+                # (settle_min_substeps counts substeps: at the retry's finer step a shorter time, but the
+                # reference filter's own check below still applies)
+                if substeps >= p.settle_min_substeps and np.all(np.abs(qvel) < self._speed_tol):
+                    # at rest and the reference filter has caught up with x_d
+                    if np.all(np.abs(self.data.act[:3] - self.reference) < 1e-3 * self._speed_tol):
+                        settled = True
+                        break
+                if not retry and spent >= limit == budget and self._residual() > p.settle_residual_tol:
+                    # out of budget and out of equilibrium, which would fail the step: a last extension
+                    limit = budget + p.settle_rescue_substeps
+        finally:
+            self.model.opt.timestep = p.timestep
         wrench = self.sensed_wrench()
         if diverged:
             return SettleResult(
