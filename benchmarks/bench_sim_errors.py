@@ -22,13 +22,11 @@ from vcskill.env import PegInHoleEnv
 from vcskill.rollout import PolicyController, Start, rollout
 
 
-def failing_trials(sweep: Path):
-    """(method, seed folder, trial) for every recorded Table II trial that ended in a simulation error."""
+def table2_trials(sweep: Path):
+    """(method, seed folder, Table II trials) of every trained run of a sweep."""
     for result_file in sorted(sweep.glob("runs/*/seed-*/result.json")):
         result = json.loads(result_file.read_text()).get("result") or {}
-        for trial in result.get("table2") or []:
-            if trial["outcome"] == "sim error":
-                yield result_file.parent.parent.name, result_file.parent, trial
+        yield result_file.parent.parent.name, result_file.parent, result.get("table2") or []
 
 
 def main(argv=None) -> int:
@@ -38,18 +36,18 @@ def main(argv=None) -> int:
     counts = collections.Counter()
     total = collections.Counter()
     for sweep in args.sweeps:
-        for result_file in sweep.glob("runs/*/seed-*/result.json"):
-            trials = (json.loads(result_file.read_text()).get("result") or {}).get("table2") or []
-            total[f"{sweep.name}/{result_file.parent.parent.name}"] += len(trials)
-        for method, seed_dir, trial in failing_trials(sweep):
-            policy = load_policy(seed_dir / "run")
-            start = Start(trial["angle_deg"], trial["offset_mm"])
-            outcome = rollout(PegInHoleEnv(policy.config.task), PolicyController(policy.act), start)
+        for method, seed_dir, trials in table2_trials(sweep):
             name = f"{sweep.name}/{method}"
-            counts[name, outcome.ending.value] += 1
-            print(f"{name} {seed_dir.name} θ={start.angle_deg:+.1f}° o={start.offset_mm:+.4f} mm: "
-                  f"sim error → {outcome.ending.value} after {outcome.steps} steps "
-                  f"(substeps of its last step {outcome.final_info['substeps']})", flush=True)
+            total[name] += len(trials)
+            failing = [t for t in trials if t["outcome"] == "sim error"]
+            policy = load_policy(seed_dir / "run") if failing else None
+            for trial in failing:
+                start = Start(trial["angle_deg"], trial["offset_mm"])
+                outcome = rollout(PegInHoleEnv(policy.config.task), PolicyController(policy.act), start)
+                counts[name, outcome.ending.value] += 1
+                print(f"{name} {seed_dir.name} θ={start.angle_deg:+.1f}° o={start.offset_mm:+.4f} mm: "
+                      f"sim error → {outcome.ending.value} after {outcome.steps} steps "
+                      f"(substeps of its last step {outcome.final_info['substeps']})", flush=True)
     print("\nper method (Table II trials in all; replayed errors → their new endings):")
     for name in sorted(total):
         endings = {e: n for (m, e), n in counts.items() if m == name}

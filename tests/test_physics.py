@@ -176,6 +176,13 @@ _CREEPING_ACTIONS = [
 ]
 
 
+def _replay(physics, angle_deg: float, offset_mm: float, actions) -> tuple[PegInHoleEnv, list[dict]]:
+    """The env and every step's info of a recorded episode (normalized actions) from a fresh start."""
+    env = PegInHoleEnv(physics=physics)
+    env.reset(seed=0, options={"angle_deg": angle_deg, "offset_mm": offset_mm})
+    return env, [env.step(np.asarray(a, dtype=np.float32))[4] for a in actions]
+
+
 def test_a_creeping_compliant_step_gets_its_rescue_budget():
     """The step out of equilibrium at the end of its budget (residual 0.77 N > 0.5 N) continues for
     settle_rescue_substeps and reaches equilibrium; without the rescue it is a simulation error."""
@@ -183,11 +190,8 @@ def test_a_creeping_compliant_step_gets_its_rescue_budget():
 
     ends = {}
     for rescue in (0, PhysicsConfig().settle_rescue_substeps):
-        env = PegInHoleEnv(physics=PhysicsConfig(settle_rescue_substeps=rescue))
-        env.reset(seed=0, options={"angle_deg": 3.0, "offset_mm": -0.254007290712871})
-        for action in np.array(_CREEPING_ACTIONS, dtype=np.float32):
-            _, _, terminated, truncated, info = env.step(action)
-        ends[rescue] = info
+        _, infos = _replay(PhysicsConfig(settle_rescue_substeps=rescue), 3.0, -0.254007290712871, _CREEPING_ACTIONS)
+        ends[rescue] = infos[-1]
     assert ends[0]["sim_error"] and ends[0]["residual"] > 0.5
     rescued = ends[PhysicsConfig().settle_rescue_substeps]
     assert rescued["sim_error"] is None and rescued["residual"] < 1e-3, rescued["residual"]
@@ -226,15 +230,14 @@ def test_a_step_that_would_fail_is_run_again_at_a_finer_step(sign):
     over the edge: in equilibrium (residual < 0.5 N), tilted past the 15° workspace bound — the
     episode ends out of the workspace, the physical outcome, not a simulation error. Every earlier
     step settled and is bit for bit the same with and without the retry. Mirror start: same story."""
+    from vcskill.agents.symmetry import ACT_SIGN
     from vcskill.sim import PhysicsConfig
 
+    actions = np.array(_TIPPING_ACTIONS, dtype=np.float32) * (ACT_SIGN if sign < 0 else 1.0)  # mirrored
     runs = {}
     for factor in (1, PhysicsConfig().settle_retry_factor):
-        env = PegInHoleEnv(physics=PhysicsConfig(settle_retry_factor=factor))
-        env.reset(seed=0, options={"angle_deg": sign * 5.0, "offset_mm": -sign * 0.2781242614199082})
-        mirror = np.array([sign, 1.0, sign, 1.0, 1.0, 1.0], dtype=np.float32)
-        infos = [env.step(np.array(a, dtype=np.float32) * mirror)[4] for a in _TIPPING_ACTIONS]
-        runs[factor] = infos
+        env, runs[factor] = _replay(PhysicsConfig(settle_retry_factor=factor), sign * 5.0,
+                                    -sign * 0.2781242614199082, actions)
     failed, retried = runs[1][-1], runs[PhysicsConfig().settle_retry_factor][-1]
     assert failed["sim_error"] and failed["residual"] > 10.0, failed["residual"]
     assert retried["sim_error"] is None and retried["residual"] < 0.5, retried["residual"]

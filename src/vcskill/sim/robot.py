@@ -155,9 +155,9 @@ class StiffnessRobot:
         if retry and result.failed(p.settle_residual_tol):
             # a step that would fail: once more from its start, at a finer step throughout (PhysicsConfig)
             mujoco.mj_setState(self.model, self.data, self._step_start, _STATE)
-            first = result
+            first_substeps = result.substeps
             result = self._settle(p.timestep / p.settle_retry_factor, retry=True)
-            result.substeps += first.substeps
+            result.substeps += first_substeps
             result.retried = True
         return result
 
