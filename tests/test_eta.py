@@ -52,6 +52,17 @@ def test_shrinks_toward_eta0_and_resets():
     assert estimator.n_samples == 0
 
 
+def test_optimistic_estimate_finds_freer_motion_but_never_more_clamping_than_eta0():
+    eta0 = np.array([0.99, 0.5, 0.99])
+    optimistic = ClampingEstimator(TASK, eta0=eta0, window=5, strength=0.0, optimistic=True)
+    plain = ClampingEstimator(TASK, eta0=eta0, window=5, strength=0.0)
+    for s, a, s_next in transitions((0.2, 1.0, 0.3), 5):  # x and w freer than η0, y fully clamped (a jam)
+        optimistic.update(s, a, s_next)
+        plain.update(s, a, s_next)
+    np.testing.assert_allclose(plain.eta, (0.2, 1.0, 0.3), atol=1e-9)
+    np.testing.assert_allclose(optimistic.eta, (0.2, 0.5, 0.3), atol=1e-9)  # y stays at η0
+
+
 def test_window_forgets_old_transitions():
     estimator = ClampingEstimator(TASK, window=3, strength=0.0)
     for s, a, s_next in transitions((0.1, 0.1, 0.1), 5) + transitions((0.9, 0.6, 0.3), 3, seed=2):

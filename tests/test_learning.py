@@ -149,6 +149,43 @@ def test_consolidation_cuts_the_actor_rate_once_when_learned(tmp_path, after, ve
     assert group["lr"] == pytest.approx(3e-5) and trainer.model.critic.optimizer.param_groups[0]["lr"] == 1e-4
 
 
+def test_failed_evaluation_starts_are_run_again_guided(tmp_path):
+    """mge_guide_failures: after the I guided episodes, the next episodes start from the starts the
+    latest evaluation failed (at most that many, in their order), the MPC acts in them and their
+    stored steps are demonstrations; an evaluation without failures leaves the actor to act."""
+    import dataclasses
+
+    from vcskill.agents.config import ConfigError
+    from vcskill.agents.training import Trainer
+    from vcskill.rollout import Ending
+    from vcskill.task import TaskConfig
+
+    config = TrainConfig(method="mge", episodes=5, mge_episodes=1, eval_every=1, eval_starts=3, mge_guide_failures=2,
+                         tensorboard=False, task=TaskConfig(max_steps=4))
+    trainer = Trainer.fresh(config, tmp_path)
+    starts = trainer._eval_starts
+    real, verdicts = trainer.evaluate, iter(["SFF", "FSF", "SSS", "SSS", "SSS"])
+
+    def evaluate():  # the verdicts per start, in order; the physics of the episodes is untouched
+        outcomes, first, returns = real()
+        endings = [{"S": Ending.SUCCESS, "F": Ending.TIME_OUT}[v] for v in next(verdicts)]
+        return [dataclasses.replace(o, ending=e) for o, e in zip(outcomes, endings, strict=True)], first, returns
+
+    trainer.evaluate = evaluate
+    resets = []
+    reset = trainer.env.reset
+    trainer.env.reset = lambda **kw: resets.append(kw.get("options")) or reset(**kw)
+    records = [trainer.run_episode() for _ in range(5)]
+    assert [r.action_source for r in records] == ["mpc", "mpc", "mpc", "actor", "actor"]
+    assert resets[1] == starts[1].options() and resets[2] == starts[0].options()  # episode 3: the newer verdicts
+    assert resets[3] is None and resets[4] is None
+    assert trainer.demos.added["mpc"] == sum(r.stored for r in records[:3])
+    with pytest.raises(ConfigError, match="mge_guide_failures"):
+        TrainConfig(method="ddpg", eval_every=5, mge_guide_failures=1)
+    with pytest.raises(ConfigError, match="mge_guide_failures"):
+        TrainConfig(method="mge", eval_every=0, mge_guide_failures=1)
+
+
 def test_full_range_preset_and_its_guards():
     from vcskill.agents.config import ConfigError
     from vcskill.task import TaskConfig

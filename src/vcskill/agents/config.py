@@ -135,6 +135,10 @@ class TrainConfig:
     R_fitting (``vcskill.models.eta``: realized/commanded motion per DOF, shrunk toward the constant
     η, reset with R_fitting each episode); False = the constant η (the paper's). Chosen on tuning
     seeds 110–129: 20/20 delivered policies insert from every θ ∈ −3…3° against 18/20 (docs/agents.md)."""
+    model_eta_optimistic: bool = False
+    """With model_eta_online: η̂ never exceeds the constant η (the estimate may find a DOF freer,
+    never more clamped). Without it, a jammed peg's window says "clamped", the planner stops
+    pushing and stays stuck (noise-free guide: 16 of 70 starts stuck or tipped over, 0 with it)."""
     mge_upright_above_deg: float = 0.0
     """MGE's guide rotates the peg upright while its measured tilt exceeds this, then the MPC
     inserts (needs task.observe_tilt; 0 = the MPC alone, the paper's). The full-range preset uses
@@ -142,6 +146,11 @@ class TrainConfig:
     mge_guide_labels: bool = True
     """With the upright guide: every stored actor state beyond its threshold joins the cloning set
     with the guide's rotation step as its label (DAgger); needs bc_weight > 0 to matter."""
+    mge_guide_failures: int = 0
+    """After the I guided episodes: after each periodic evaluation, up to this many of the starts it
+    failed are run again as guided episodes (the MPC, with the upright guide if on, acts and its
+    steps are demonstrations) before the actor's own episodes go on; they count as training
+    episodes. Needs MGE and eval_every > 0 (0 = off, the paper's)."""
     mpc_min_stiffness: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """With mpc_settings = 'paper': lower bound (k_x [N/m], k_y [N/m], k_w [N·m/rad]) of the MPC's
     stiffness (paper: none, i.e. 0). On the clamped-spring prior (13) the predicted motion does not
@@ -213,8 +222,11 @@ class TrainConfig:
                      "checkpoint_every", "consolidate_after",
                      "n_step_returns"):
             _integer(self, name, 1)
-        for name in ("mge_episodes", "mge_warmup_steps", "imr_rollouts_per_step", "eval_every"):
+        for name in ("mge_episodes", "mge_warmup_steps", "imr_rollouts_per_step", "eval_every", "mge_guide_failures"):
             _integer(self, name, 0)
+        if self.mge_guide_failures and (self.mechanism != "mge" or not self.eval_every):
+            raise ConfigError("mge_guide_failures", "replays failed evaluation starts with MGE's guide: "
+                              "needs an MGE method and eval_every > 0")
         k_max = self.task.stiffness_limit if isinstance(self.task, TaskConfig) else None
         if not (isinstance(self.mpc_min_stiffness, tuple) and len(self.mpc_min_stiffness) == 3
                 and all(isinstance(k, (int, float)) and not isinstance(k, bool) and math.isfinite(k) and k >= 0
@@ -245,8 +257,9 @@ class TrainConfig:
                               "the upright guide reads the measured tilt: set task.observe_tilt")
         if self.task.observe_tilt and self.mechanism == "imr":
             raise ConfigError("task.observe_tilt", "ImR's model rollouts predict observation (8) only")
-        if not isinstance(self.model_eta_online, bool):
-            raise ConfigError("model_eta_online", f"must be true or false, got {self.model_eta_online!r}")
+        for name in ("model_eta_online", "model_eta_optimistic"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(name, f"must be true or false, got {getattr(self, name)!r}")
         if not isinstance(self.tensorboard, bool):
             raise ConfigError("tensorboard", f"must be true or false, got {self.tensorboard!r}")
 

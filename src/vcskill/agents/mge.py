@@ -61,10 +61,13 @@ def upright_action(obs: np.ndarray, task: TaskConfig) -> np.ndarray:
     return normalize_action(np.concatenate([delta, UPRIGHT_STIFFNESS]), task)
 
 
-def exploration_model(task: TaskConfig, n: int = 5, eta_online: bool = False) -> LocalModel:
-    """KLMF as the exploration planner uses it: η of EXPLORATION_ETA (η0 if eta_online), fit on the prior's residual."""
+def exploration_model(task: TaskConfig, n: int = 5, eta_online: bool = False, eta_optimistic: bool = False
+                      ) -> LocalModel:
+    """KLMF as the exploration planner uses it: η of EXPLORATION_ETA (η0 if eta_online; η̂ ≤ η0 if
+    eta_optimistic), fit on the prior's residual."""
     eta = np.asarray(EXPLORATION_ETA, dtype=float)
-    return KalmanLocalModel(task, n=n, eta=eta, residual_fit=True, eta_online=eta_online)
+    return KalmanLocalModel(task, n=n, eta=eta, residual_fit=True, eta_online=eta_online,
+                            eta_optimistic=eta_optimistic)
 
 
 def exploration_mpc(task: TaskConfig, model: LocalModel | None = None, horizon: int = 1, **options) -> MPCPolicy:
@@ -87,7 +90,9 @@ class ModelGuidedExploration:
     'exploration' (``exploration_mpc``: stiffness floor, trust region, eq. 6 energy term) or 'paper'
     (the bare cost of eq. 10, 11). upright_above_deg: if > 0 (needs TaskConfig.observe_tilt), the
     guide rotates the peg upright (:func:`upright_action`) whenever its measured tilt exceeds this,
-    before the MPC inserts (0: the MPC alone, the paper's). ``model`` is the KalmanLocalModel,
+    before the MPC inserts (0: the MPC alone, the paper's). eta_online, eta_optimistic: the
+    exploration KLMF's η estimated from R_fitting, capped at EXPLORATION_ETA if optimistic
+    (:func:`exploration_model`). ``model`` is the KalmanLocalModel,
     ``mpc`` the MPCPolicy on it. The model and the planner see observation (8), the first 13 entries.
     """
 
@@ -95,7 +100,7 @@ class ModelGuidedExploration:
 
     def __init__(self, task: TaskConfig, episodes: int = 10, model_n: int = 5, horizon: int = 1,
                  min_stiffness=(0.0, 0.0, 0.0), settings: str = "exploration", eta_online: bool = False,
-                 upright_above_deg: float = 0.0):
+                 upright_above_deg: float = 0.0, eta_optimistic: bool = False):
         if settings not in MPC_SETTINGS:
             raise ValueError(f"settings: must be one of {MPC_SETTINGS}, got {settings!r}")
         if upright_above_deg > 0 and not task.observe_tilt:
@@ -105,7 +110,7 @@ class ModelGuidedExploration:
         self.settings = settings
         self.episodes = int(episodes)
         if settings == "exploration":
-            self.model = exploration_model(task, model_n, eta_online)
+            self.model = exploration_model(task, model_n, eta_online, eta_optimistic)
         else:
             self.model = KalmanLocalModel(task, n=model_n)
         self.horizon = int(horizon)
@@ -127,10 +132,11 @@ class ModelGuidedExploration:
         return episode < self.episodes
 
     # --- the ExplorationMechanism interface ---------------------------------------------------
-    def on_episode_start(self, episode: int) -> None:
-        """R_fitting ← ∅, forget the MPC's warm start; the MPC guides while episode < I."""
+    def on_episode_start(self, episode: int, guide: bool = False) -> None:
+        """R_fitting ← ∅, forget the MPC's warm start; the MPC guides while episode < I, or if
+        ``guide`` (a failed evaluation start run again, ``TrainConfig.mge_guide_failures``)."""
         self.mpc.reset()
-        self.guiding = self.active(episode)
+        self.guiding = self.active(episode) or guide
 
     def act(self, obs: np.ndarray, learner: Learner) -> tuple[np.ndarray, str]:
         """a_t = π^MPC(s_t) + noise while guiding (Algorithm 1), else the learner's exploration."""

@@ -61,7 +61,7 @@ from vcskill.env import LPPREventLog, PegInHoleEnv
 from vcskill.errors import UsageError
 from vcskill.files import atomic_write_text, atomic_write_with
 from vcskill.registration import make_env
-from vcskill.rollout import Step, evaluation_starts, rollout
+from vcskill.rollout import Start, Step, evaluation_starts, rollout
 
 LOG_FILE = "episodes.csv"
 CURVE_FILE = "learning_curve.png"
@@ -142,7 +142,8 @@ def make_exploration(config: TrainConfig, rng: np.random.Generator) -> Explorati
         return ModelGuidedExploration(config.task, episodes=config.mge_episodes, model_n=config.model_n,
                                       horizon=config.mpc_horizon, min_stiffness=config.mpc_min_stiffness,
                                       settings=config.mpc_settings, eta_online=config.model_eta_online,
-                                      upright_above_deg=config.mge_upright_above_deg)
+                                      upright_above_deg=config.mge_upright_above_deg,
+                                      eta_optimistic=config.model_eta_optimistic)
     if config.mechanism == "imr":
         return ImaginationExploration(ImaginationRollouts(
             config.task, length=config.imr_rollout_length, rollouts_per_step=config.imr_rollouts_per_step,
@@ -177,6 +178,8 @@ class Trainer:
         self._eval_env: PegInHoleEnv | None = None
         self._eval_starts = evaluation_starts(config.task, config.eval_starts)
         self.model.vcskill_config = config.to_dict()
+        self.guide_starts: list[Start] = state.get("guide_starts", [])
+        """Failed evaluation starts waiting to be run as guided episodes (mge_guide_failures)."""
         self.best: dict | None = state.get("best")
         """The best periodic evaluation so far: episode, eval_success and the policy's weights."""
         self.demos: DemoBuffer | None = state.get("demos")
@@ -242,7 +245,11 @@ class Trainer:
         config, model = self.config, self.model
         buffer = model.replay_buffer
         episode = self.next_episode
-        self.exploration.on_episode_start(episode)  # MGE: R_fitting ← ∅
+        start = self.guide_starts.pop(0) if self.guide_starts else None
+        if start is None:
+            self.exploration.on_episode_start(episode)  # MGE: R_fitting ← ∅
+        else:
+            self.exploration.on_episode_start(episode, guide=True)  # a failed evaluation start, guided
         if config.mechanism == "mge" and episode == config.mge_episodes and config.mge_warmup_steps:
             # the actor takes over: warm start it on the MPC's experience first
             model.train(gradient_steps=config.mge_warmup_steps, batch_size=config.batch_size)
@@ -279,7 +286,7 @@ class Trainer:
             model.num_timesteps += 1
             self.total_steps += 1
 
-        outcome = rollout(self.env, behaviour, seed=config.seed if episode == 0 else None, on_step=learn)
+        outcome = rollout(self.env, behaviour, start, seed=config.seed if episode == 0 else None, on_step=learn)
         stats.lppr_events += int("lppr_event" in outcome.reset_info)  # the recovery at this reset
         model._episode_num += 1
         if outcome.success:
@@ -304,6 +311,9 @@ class Trainer:
             consolidated = model.actor_learning_rate != config.actor_learning_rate  # cut once already
             if config.consolidate_lr_factor < 1 and not consolidated and self._learned(record):
                 model.actor_learning_rate *= config.consolidate_lr_factor  # learned: move the actor slower
+            if config.mge_guide_failures and episode + 1 >= config.mge_episodes:
+                failed = [start for start, o in zip(self._eval_starts, outcomes, strict=True) if not o.success]
+                self.guide_starts = failed[:config.mge_guide_failures]  # demonstrated where the actor fails
             if config.keep_best_policy and (self.best is None or record.eval_success >= self.best["eval_success"]):
                 # selected on the training-range starts (never on Table II's); the latest among ties
                 weights = {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
@@ -355,7 +365,7 @@ class Trainer:
         return dict(version=2, config=self.config.to_dict(), env=self.env, exploration=self.exploration,
                     noise_rng=self.noise_rng, records=self.records,
                     next_episode=self.next_episode, total_steps=self.total_steps, wall_time_s=self.wall_time_s,
-                    eval_time_s=self.eval_time_s, demos=self.demos, best=self.best)
+                    eval_time_s=self.eval_time_s, demos=self.demos, best=self.best, guide_starts=self.guide_starts)
 
     def checkpoint(self) -> Path:
         return ckpt.save_checkpoint(self.out_dir, self.next_episode, self.model, self.state())

@@ -47,18 +47,26 @@ class ClampingEstimator:
     strength:
         κ ≥ 0, pseudo-transitions of a full reference step Δx_d^Lmt at η0 (default 1.0;
         0 = the plain least-squares ratio, η0 only while Σ u² = 0).
+    optimistic:
+        η̂ ≤ η0: the window may show a DOF freer than η0 says, never more clamped (default False).
+        A planner on a prior that has learned "clamped" stops commanding motion along that DOF, so
+        its window keeps showing no motion and it stays stuck (docs/models.md, "η online").
 
     ``update(s, a, s')`` takes normalized (13,), (6,), (13,); ``eta`` is the current η̂ (3,),
     always in [0, 1].
     """
 
-    def __init__(self, task: TaskConfig, eta0=None, window: int = 5, strength: float = 1.0):
+    optimistic = False  # the class default also serves estimators pickled before the option
+
+    def __init__(self, task: TaskConfig, eta0=None, window: int = 5, strength: float = 1.0,
+                 optimistic: bool = False):
         eta0 = np.asarray(task.eta if eta0 is None else eta0, dtype=float)
         if eta0.shape != (3,) or not np.all((eta0 >= 0) & (eta0 <= 1)):
             raise ValueError(f"eta0: must be three probabilities in [0, 1], got {eta0}")
         self.eta0 = eta0
         self.window = check_count(window, "window")
         self.strength = check_nonneg(strength, "strength")
+        self.optimistic = bool(optimistic)
         self.task = task
         self._step = task.step_limit
         self._u = np.zeros((self.window, 3))
@@ -91,7 +99,8 @@ class ClampingEstimator:
         num = (u * dx).sum(axis=0) + pseudo * (1.0 - self.eta0)
         den = (u * u).sum(axis=0) + pseudo
         free = np.divide(num, den, out=1.0 - self.eta0.copy(), where=den > 0)  # 1 − η̂ (eq. 13, Δx row)
-        return np.clip(1.0 - free, 0.0, 1.0)
+        eta = np.clip(1.0 - free, 0.0, 1.0)
+        return np.minimum(eta, self.eta0) if self.optimistic else eta
 
     def reset(self) -> None:
         """Empty the window (with R_fitting): η̂ = η0."""
@@ -107,15 +116,15 @@ class ClampingEstimator:
 class OnlineEtaPrior(SpringPrior):
     """The spring prior (13) whose η is :class:`ClampingEstimator`'s η̂, re-estimated at each update.
 
-    Same parameters as :class:`SpringPrior` (``eta`` is η0) plus ``window`` (default n) and
-    ``strength`` κ of the estimator.
+    Same parameters as :class:`SpringPrior` (``eta`` is η0) plus ``window`` (default n),
+    ``strength`` κ and ``optimistic`` of the estimator.
     """
 
     def __init__(self, task: TaskConfig, eta=None, n: int = 5, window: int | None = None,
-                 strength: float = 1.0, **kwargs):
+                 strength: float = 1.0, optimistic: bool = False, **kwargs):
         super().__init__(task, eta=eta, n=n, **kwargs)
         self.estimator = ClampingEstimator(task, eta0=self.eta, window=n if window is None else window,
-                                           strength=strength)
+                                           strength=strength, optimistic=optimistic)
         self.eta = self.estimator.eta.copy()
 
     def update(self, s, a, s_next) -> None:

@@ -14,14 +14,15 @@ class PriorAndFit(LocalModel):
     """Holds ``prior`` (SpringPrior) and ``linear`` (LinearGaussianFit over the same n transitions);
     both are fed every transition and emptied together. Fusion starts at ``min_samples``.
     ``eta_online``: the prior is :class:`~vcskill.models.eta.OnlineEtaPrior` (η estimated from
-    R_fitting, η0 = ``eta``, κ = ``eta_strength``) instead of the constant-η eq. (13)."""
+    R_fitting, η0 = ``eta``, κ = ``eta_strength``, capped at η0 if ``eta_optimistic``) instead of
+    the constant-η eq. (13)."""
 
     def __init__(self, task: TaskConfig, n: int, eta, ridge: float, noise_floor: float, p_floor: float,
                  default_var: float = DEFAULT_VAR, min_samples: int | None = None,
-                 eta_online: bool = False, eta_strength: float = 1.0) -> None:
+                 eta_online: bool = False, eta_strength: float = 1.0, eta_optimistic: bool = False) -> None:
         if eta_online:
             self.prior = OnlineEtaPrior(task, eta=eta, n=n, default_var=default_var, p_floor=p_floor,
-                                        strength=eta_strength)
+                                        strength=eta_strength, optimistic=eta_optimistic)
         else:
             self.prior = SpringPrior(task, eta=eta, n=n, default_var=default_var, p_floor=p_floor)
         self.eta_online = bool(eta_online)

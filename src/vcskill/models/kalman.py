@@ -74,9 +74,10 @@ class KalmanLocalModel(PriorAndFit):
         Transitions needed before fusing (1 ≤ min_samples ≤ n; default n).
     residual_fit:
         Fit eq. (12) to the prior's residual (see ``update``; docs/models.md).
-    eta_online, eta_strength:
+    eta_online, eta_strength, eta_optimistic:
         Estimate η of the prior (13) from R_fitting (:class:`~vcskill.models.eta.ClampingEstimator`,
-        η0 = ``eta``, κ = ``eta_strength``); off by default (the paper's constant η).
+        η0 = ``eta``, κ = ``eta_strength``, η̂ ≤ η0 if ``eta_optimistic``); off by default (the
+        paper's constant η).
 
     Attributes after each fused ``predict``/``linearize``: ``gain`` K (13, 13) (zeros while the
     prior alone predicts), ``P_pred`` P_{t+1|t}, ``R`` R_{t+1} (13, 13).
@@ -99,13 +100,14 @@ class KalmanLocalModel(PriorAndFit):
         residual_fit: bool = False,
         eta_online: bool = False,
         eta_strength: float = 1.0,
+        eta_optimistic: bool = False,
     ):
         if p_mode not in ("one_step", "propagated"):
             raise ValueError(f"p_mode: must be 'one_step' or 'propagated', got {p_mode!r}")
         if r_mode not in ("blr", "conditional"):
             raise ValueError(f"r_mode: must be 'blr' or 'conditional', got {r_mode!r}")
         super().__init__(task, n, eta, ridge, noise_floor, p_floor, default_var, min_samples,
-                         eta_online=eta_online, eta_strength=eta_strength)
+                         eta_online=eta_online, eta_strength=eta_strength, eta_optimistic=eta_optimistic)
         self.p_mode = p_mode
         self.residual_fit = bool(residual_fit)
         # residual_fit: eq. (12) is fitted to the prior's residual s' − ŝ'_prior(s, a), so z = ŝ'_prior + fit.
