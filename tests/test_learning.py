@@ -224,45 +224,66 @@ def test_observe_tilt_appends_the_measured_tilt_and_changes_nothing_else():
     assert mirror_error(task=TaskConfig(observe_tilt=True), angle_deg=6.0) < 1e-9  # the tilt flips with w
 
 
+class _Exact:  # the guide's own action, no exploration noise
+    def noisy(self, action):
+        return action
+
+
+class _Guided:
+    """MGE's guide (its MPC, and the upright guide if upright_above_deg > 0) as a rollout controller."""
+
+    def __init__(self, task, upright_above_deg=0.0, **options):
+        from vcskill.agents.mge import ModelGuidedExploration
+
+        self.mge = ModelGuidedExploration(task, upright_above_deg=upright_above_deg, **options)
+        self.tilts = []
+
+    def reset(self):
+        self.mge.on_episode_start(0)
+        self.last = None
+
+    def act(self, obs, info):
+        import math
+
+        if self.last is not None and not info.get("lppr_active", False):
+            self.mge.on_stored(*self.last, obs, _Exact())
+        action, source = self.mge.act(obs, _Exact())
+        self.tilts.append(abs(math.degrees(info["pose"][2])))
+        self.last = (obs, action)
+        return action.astype(np.float32)
+
+
 def test_upright_guide_inserts_a_peg_that_bridges_the_mouth():
     """From a tilt beyond acos(d/D) = 3.38° the peg's chord exceeds the hole: MGE's MPC alone
     cannot enter at 7°, the upright guide (rotate onto the axis in free space, then the MPC) does,
     from both signs; the rotation takes ⌈(7 − 3)/2⌉ ≥ 2 steps of at most Δw^Lmt = 2°."""
-    import math
-
-    from vcskill.agents.mge import ModelGuidedExploration
     from vcskill.env import PegInHoleEnv
     from vcskill.rollout import Start, rollout
     from vcskill.task import TaskConfig
 
-    class Exact:  # the guide's own action, no exploration noise
-        def noisy(self, action):
-            return action
-
-    class Guided:
-        def __init__(self, task, upright):
-            self.mge = ModelGuidedExploration(task, upright_above_deg=upright)
-            self.tilts = []
-
-        def reset(self):
-            self.mge.on_episode_start(0)
-            self.last = None
-
-        def act(self, obs, info):
-            if self.last is not None and not info.get("lppr_active", False):
-                self.mge.on_stored(*self.last, obs, Exact())
-            action, source = self.mge.act(obs, Exact())
-            self.tilts.append(abs(math.degrees(info["pose"][2])))
-            self.last = (obs, action)
-            return action.astype(np.float32)
-
     task = TaskConfig(observe_tilt=True)
     env = PegInHoleEnv(task)
     for start in (Start(7.0, 0.2), Start(-7.0, -0.2)):
-        guided = Guided(task, 3.0)
+        guided = _Guided(task, 3.0)
         assert rollout(env, guided, start, seed=0).success
         assert guided.tilts[2] > 3.0 and guided.tilts[4] < 3.0
-        assert not rollout(env, Guided(task, 0.0), start, seed=0).success
+        assert not rollout(env, _Guided(task, 0.0), start, seed=0).success
+
+
+def test_optimistic_eta_keeps_the_planner_from_stalling_on_a_jam():
+    """A peg that jams 4 mm into the hole: with η estimated online the window sees no motion in y,
+    η̂_y → 1, the planner predicts that no push moves the peg and stops pushing — it stalls to the
+    time-out. Capped at η0 (model_eta_optimistic), as with the constant η, it inserts. Both signs."""
+    from vcskill.env import PegInHoleEnv
+    from vcskill.rollout import Ending, Start, rollout
+    from vcskill.task import TaskConfig
+
+    env = PegInHoleEnv(TaskConfig())
+    for start in (Start(1.0, 0.0), Start(-1.0, 0.0)):
+        stalled = rollout(env, _Guided(env.task, eta_online=True), start, seed=0)
+        assert stalled.ending is Ending.TIME_OUT and stalled.depth_mm < 10.0
+        assert rollout(env, _Guided(env.task, eta_online=True, eta_optimistic=True), start, seed=0).success
+        assert rollout(env, _Guided(env.task), start, seed=0).success
 
 
 def test_guide_labels_are_the_upright_step_for_every_visited_bridged_state(tmp_path):
