@@ -150,9 +150,9 @@ def test_consolidation_cuts_the_actor_rate_once_when_learned(tmp_path, after, ve
 
 
 def test_failed_evaluation_starts_are_run_again_guided(tmp_path):
-    """mge_guide_failures: after the I guided episodes, the next episodes start from the starts the
-    latest evaluation failed (at most that many, in their order), the MPC acts in them and their
-    stored steps are demonstrations; an evaluation without failures leaves the actor to act."""
+    """mge_guide_failures: once the I guided episodes are over, the next episodes after an evaluation
+    start from the starts it failed (at most that many, in their order), the MPC acts in them and
+    their stored steps are demonstrations; an evaluation within the first I episodes queues nothing."""
     import dataclasses
 
     from vcskill.agents.config import ConfigError
@@ -160,11 +160,11 @@ def test_failed_evaluation_starts_are_run_again_guided(tmp_path):
     from vcskill.rollout import Ending
     from vcskill.task import TaskConfig
 
-    config = TrainConfig(method="mge", episodes=5, mge_episodes=1, eval_every=1, eval_starts=3, mge_guide_failures=2,
+    config = TrainConfig(method="mge", episodes=9, mge_episodes=4, eval_every=3, eval_starts=3, mge_guide_failures=2,
                          tensorboard=False, task=TaskConfig(max_steps=4))
     trainer = Trainer.fresh(config, tmp_path)
     starts = trainer._eval_starts
-    real, verdicts = trainer.evaluate, iter(["SFF", "FSF", "SSS", "SSS", "SSS"])
+    real, verdicts = trainer.evaluate, iter(["FFF", "FFF", "SSS"])
 
     def evaluate():  # the verdicts per start, in order; the physics of the episodes is untouched
         outcomes, first, returns = real()
@@ -175,15 +175,17 @@ def test_failed_evaluation_starts_are_run_again_guided(tmp_path):
     resets = []
     reset = trainer.env.reset
     trainer.env.reset = lambda **kw: resets.append(kw.get("options")) or reset(**kw)
-    records = [trainer.run_episode() for _ in range(5)]
-    assert [r.action_source for r in records] == ["mpc", "mpc", "mpc", "actor", "actor"]
-    assert resets[1] == starts[1].options() and resets[2] == starts[0].options()  # episode 3: the newer verdicts
-    assert resets[3] is None and resets[4] is None
-    assert trainer.demos.added["mpc"] == sum(r.stored for r in records[:3])
+    records = [trainer.run_episode() for _ in range(9)]
+    assert [r.action_source for r in records] == ["mpc"] * 4 + ["actor"] * 2 + ["mpc"] * 2 + ["actor"]
+    assert resets[:6] == [None] * 6 and resets[8] is None  # episode 3's failures were in the MPC phase
+    assert resets[6] == starts[0].options() and resets[7] == starts[1].options()  # two of three, in order
+    assert trainer.demos.added["mpc"] == sum(r.stored for r in records if r.action_source == "mpc")
     with pytest.raises(ConfigError, match="mge_guide_failures"):
         TrainConfig(method="ddpg", eval_every=5, mge_guide_failures=1)
     with pytest.raises(ConfigError, match="mge_guide_failures"):
         TrainConfig(method="mge", eval_every=0, mge_guide_failures=1)
+    with pytest.raises(ConfigError, match="mge_guide_failures"):
+        TrainConfig(method="mge", eval_every=2, mge_guide_failures=2)  # the actor would never act
 
 
 def test_full_range_preset_and_its_guards():

@@ -62,8 +62,9 @@ def test_env_recovered_start_inside_limits(angle, seed):
         if terminated or truncated:
             break
     assert info["overload"], "a stiff 200 N·m/rad push from a tilt must overload"
+    assert env.unwrapped.recovery_pending
     obs, info = env.reset()
-    assert info["start"] == "recovered"
+    assert info["start"] == "recovered" and not env.unwrapped.recovery_pending
     assert np.all(np.abs(info["wrench"]) <= TASK.force_limit)
     assert np.all(np.abs(obs[3:6]) <= TASK.force_limit)
     event = env.events[-1]

@@ -227,6 +227,12 @@ class PegInHoleEnv(gym.Env):
         return {"start": "recovered", "lppr_event": event,
                 "sim_error": None if sim_error is None else f"during LPPR recovery: {sim_error}"}
 
+    @property
+    def recovery_pending(self) -> bool:
+        """The last episode ended in an overload and a plain ``reset()`` will perform the LPPR recovery."""
+        return (self._pending_overload and self.on_overload == "recover"
+                and self._recoveries_in_a_row < self.task.max_recoveries_in_a_row)
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         options = dict(options or {})

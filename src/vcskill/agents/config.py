@@ -150,7 +150,8 @@ class TrainConfig:
     """After the I guided episodes: after each periodic evaluation, up to this many of the starts it
     failed are run again as guided episodes (the MPC, with the upright guide if on, acts and its
     steps are demonstrations) before the actor's own episodes go on; they count as training
-    episodes. Needs MGE and eval_every > 0 (0 = off, the paper's)."""
+    episodes. Failures are taken in the order of the evaluation starts; a due LPPR recovery goes
+    first. Needs MGE and 0 < this < eval_every (0 = off, the paper's)."""
     mpc_min_stiffness: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """With mpc_settings = 'paper': lower bound (k_x [N/m], k_y [N/m], k_w [N·m/rad]) of the MPC's
     stiffness (paper: none, i.e. 0). On the clamped-spring prior (13) the predicted motion does not
@@ -227,6 +228,9 @@ class TrainConfig:
         if self.mge_guide_failures and (self.mechanism != "mge" or not self.eval_every):
             raise ConfigError("mge_guide_failures", "replays failed evaluation starts with MGE's guide: "
                               "needs an MGE method and eval_every > 0")
+        if self.mge_guide_failures and self.mge_guide_failures >= self.eval_every:
+            raise ConfigError("mge_guide_failures", f"must be < eval_every = {self.eval_every}: the actor acts "
+                              "between evaluations")
         k_max = self.task.stiffness_limit if isinstance(self.task, TaskConfig) else None
         if not (isinstance(self.mpc_min_stiffness, tuple) and len(self.mpc_min_stiffness) == 3
                 and all(isinstance(k, (int, float)) and not isinstance(k, bool) and math.isfinite(k) and k >= 0
@@ -260,6 +264,9 @@ class TrainConfig:
         for name in ("model_eta_online", "model_eta_optimistic"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(name, f"must be true or false, got {getattr(self, name)!r}")
+        if self.model_eta_optimistic and not (self.model_eta_online and self.mpc_settings == "exploration"):
+            raise ConfigError("model_eta_optimistic", "caps the online η of the exploration planner: needs "
+                              "model_eta_online and mpc_settings = 'exploration'")
         if not isinstance(self.tensorboard, bool):
             raise ConfigError("tensorboard", f"must be true or false, got {self.tensorboard!r}")
 

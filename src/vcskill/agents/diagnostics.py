@@ -63,10 +63,11 @@ def learner_diagnostics(trainer, record, first_obs: np.ndarray, discounted_retur
     """The diagnostics row of ``trainer`` after the evaluation of ``record``'s episode."""
     model, records = trainer.model, trainer.records + [record]
     buffer = model.replay_buffer
-    stored_total = sum(r.stored for r in records)
-    stored_mpc = sum(r.stored for r in records if r.action_source == "mpc")
-    # the MPC's episodes come first, and the replay keeps the most recent transitions
-    replay_mpc = max(0, stored_mpc - (stored_total - buffer.size()))
+    left, replay_mpc = buffer.size(), 0
+    for r in reversed(records):  # the replay keeps the most recent transitions
+        kept = min(left, r.stored)
+        replay_mpc += kept if r.action_source == "mpc" else 0
+        left -= kept
     row = {"episode": record.episode, "total_steps": record.total_steps, "eval_success": record.eval_success,
            "q_start": float(np.mean(q_at(model, first_obs))), "mc_return": float(np.mean(discounted_returns))}
     saturation = actor_saturation(model, recent_states(buffer)) if buffer.size() else np.full(6, np.nan)

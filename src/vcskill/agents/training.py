@@ -245,7 +245,9 @@ class Trainer:
         config, model = self.config, self.model
         buffer = model.replay_buffer
         episode = self.next_episode
-        start = self.guide_starts.pop(0) if self.guide_starts else None
+        # a failed evaluation start waits while an LPPR recovery is due (the reset performs it)
+        recovering = getattr(self.env.unwrapped, "recovery_pending", False)
+        start = self.guide_starts.pop(0) if self.guide_starts and not recovering else None
         if start is None:
             self.exploration.on_episode_start(episode)  # MGE: R_fitting ← ∅
         else:
