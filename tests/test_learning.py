@@ -188,6 +188,27 @@ def test_failed_evaluation_starts_are_run_again_guided(tmp_path):
         TrainConfig(method="mge", eval_every=2, mge_guide_failures=2)  # the actor would never act
 
 
+def test_mpc_labels_every_stored_actor_state_with_the_planners_action(tmp_path):
+    """mge_mpc_labels (DAgger with the planner): each stored actor step adds one demonstration, the
+    MPC's action at that state — inside the planner's box (k ≥ its stiffness floor), not the actor's."""
+    from vcskill.agents.mge import EXPLORATION_STIFFNESS_FLOOR
+    from vcskill.agents.training import Trainer
+    from vcskill.task import TaskConfig
+
+    config = TrainConfig(method="mge", episodes=3, mge_episodes=1, seed=2, mge_mpc_labels=True, tensorboard=False,
+                         bc_self_imitation=False, task=TaskConfig(max_steps=8))
+    trainer = Trainer.fresh(config, tmp_path)
+    records = [trainer.run_episode() for _ in range(3)]
+    demos, n_mpc = trainer.demos, records[0].stored
+    assert records[0].action_source == "mpc" and {r.action_source for r in records[1:]} == {"actor"}
+    assert demos.size() == sum(r.stored for r in records) and demos.added["mpc"] == demos.size()
+    labels = demos.actions[n_mpc:demos.size()]
+    actor = trainer.model.replay_buffer.real_transitions()["actions"][n_mpc:demos.size()]
+    assert np.all(labels[:, 3:] >= 2 * np.array(EXPLORATION_STIFFNESS_FLOOR) - 1 - 1e-6)
+    assert not np.allclose(labels, actor)
+    assert trainer.exploration.calls >= demos.size()  # one plan per MPC step and per label
+
+
 def test_full_range_preset_and_its_guards():
     from vcskill.agents.config import ConfigError
     from vcskill.task import TaskConfig

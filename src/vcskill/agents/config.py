@@ -152,6 +152,10 @@ class TrainConfig:
     steps are demonstrations) before the actor's own episodes go on; they count as training
     episodes. Failures are taken in the order of the evaluation starts; a due LPPR recovery goes
     first. Needs MGE and 0 < this < eval_every (0 = off, the paper's)."""
+    mge_mpc_labels: bool = False
+    """DAgger with the planner: after the I episodes the MPC follows the actor's episodes (R_fitting
+    fed with their stored steps) and every stored actor state the upright guide does not label joins
+    the cloning set labelled with the MPC's noise-free action. Needs MGE (0 = off, the paper's)."""
     mpc_min_stiffness: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """With mpc_settings = 'paper': lower bound (k_x [N/m], k_y [N/m], k_w [N·m/rad]) of the MPC's
     stiffness (paper: none, i.e. 0). On the clamped-spring prior (13) the predicted motion does not
@@ -261,7 +265,9 @@ class TrainConfig:
                               "the upright guide reads the measured tilt: set task.observe_tilt")
         if self.task.observe_tilt and self.mechanism == "imr":
             raise ConfigError("task.observe_tilt", "ImR's model rollouts predict observation (8) only")
-        for name in ("model_eta_online", "model_eta_optimistic"):
+        if self.mge_mpc_labels and self.mechanism != "mge":
+            raise ConfigError("mge_mpc_labels", "labels the actor's states with MGE's MPC: needs an MGE method")
+        for name in ("model_eta_online", "model_eta_optimistic", "mge_mpc_labels"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(name, f"must be true or false, got {getattr(self, name)!r}")
         if self.model_eta_optimistic and not (self.model_eta_online and self.mpc_settings == "exploration"):

@@ -100,7 +100,7 @@ class ModelGuidedExploration:
 
     def __init__(self, task: TaskConfig, episodes: int = 10, model_n: int = 5, horizon: int = 1,
                  min_stiffness=(0.0, 0.0, 0.0), settings: str = "exploration", eta_online: bool = False,
-                 upright_above_deg: float = 0.0, eta_optimistic: bool = False):
+                 upright_above_deg: float = 0.0, eta_optimistic: bool = False, mpc_labels: bool = False):
         if settings not in MPC_SETTINGS:
             raise ValueError(f"settings: must be one of {MPC_SETTINGS}, got {settings!r}")
         if upright_above_deg > 0 and not task.observe_tilt:
@@ -109,6 +109,8 @@ class ModelGuidedExploration:
         self.upright_above = np.radians(upright_above_deg) if upright_above_deg > 0 else None
         self.settings = settings
         self.episodes = int(episodes)
+        self.mpc_labels = bool(mpc_labels)
+        """The MPC also follows the actor's episodes (R_fitting fed, :meth:`plan` as a label)."""
         if settings == "exploration":
             self.model = exploration_model(task, model_n, eta_online, eta_optimistic)
         else:
@@ -158,7 +160,7 @@ class ModelGuidedExploration:
     def on_stored(self, s, a, s_next, learner: Learner) -> int:
         """R_fitting ← R_fitting ∪ {(s, a, s')}; refit KLMF once R_fitting is full (Algorithm 1).
         The upright guide's rotation steps are stored for the learner but kept out of R_fitting."""
-        if self.guiding and not self._bridged(s):  # s was the guide's rotation: it would mislead the fit
+        if (self.guiding or self.mpc_labels) and not self._bridged(s):  # a guide rotation would mislead the fit
             self.mpc.observe(s[:OBS_DIM], a, s_next[:OBS_DIM])
             if self.model.ready:
                 self.model.refit()

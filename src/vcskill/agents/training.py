@@ -143,7 +143,7 @@ def make_exploration(config: TrainConfig, rng: np.random.Generator) -> Explorati
                                       horizon=config.mpc_horizon, min_stiffness=config.mpc_min_stiffness,
                                       settings=config.mpc_settings, eta_online=config.model_eta_online,
                                       upright_above_deg=config.mge_upright_above_deg,
-                                      eta_optimistic=config.model_eta_optimistic)
+                                      eta_optimistic=config.model_eta_optimistic, mpc_labels=config.mge_mpc_labels)
     if config.mechanism == "imr":
         return ImaginationExploration(ImaginationRollouts(
             config.task, length=config.imr_rollout_length, rollouts_per_step=config.imr_rollouts_per_step,
@@ -282,6 +282,8 @@ class Trainer:
                     label = self.exploration.expert_label(step.obs) if config.mge_guide_labels else None
                     if label is not None:
                         self.demos.add(step.obs, label, "guide")  # the guide's answer to where the actor went
+                    elif config.mge_mpc_labels:
+                        self.demos.add(step.obs, self.exploration.plan(step.obs), "mpc")  # the MPC's answer
                 stats.synthetic += self.exploration.on_stored(step.obs, step.action, step.next_obs, self)
             if buffer.size() >= config.train_starts:
                 model.train(gradient_steps=config.gradient_steps, batch_size=config.batch_size)  # critic, actor
