@@ -217,6 +217,7 @@ def test_full_range_preset_and_its_guards():
     assert full.task.train_angle_range_deg == 9.0 and full.task.observe_tilt and full.mge_upright_above_deg == 3.0
     assert full.mge_guide_labels and full.bc_guide_share == 0.25 and not full.bc_self_imitation
     assert full.bc_weight == 0.6 and full.model_eta_online  # cloning weight tuned for the full range; η as the default
+    assert full.model_eta_optimistic  # … capped at η0 (tuning seeds 166–207)
     assert TrainConfig.from_toml(full.to_toml()) == full
     with pytest.raises(ConfigError, match="observe_tilt"):
         TrainConfig(mge_upright_above_deg=3.0)  # the guide needs the measured tilt

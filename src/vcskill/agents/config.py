@@ -41,7 +41,7 @@ PRESETS: dict[str, dict] = {
     "default": {},
     # beyond the paper: a user's real ±9° uncertainty (docs/agents.md, "Full range")
     "full-range": dict(task={"train_angle_range_deg": 9.0, "observe_tilt": True}, mge_upright_above_deg=3.0,
-                       bc_self_imitation=False, bc_guide_share=0.25, bc_weight=0.6),
+                       bc_self_imitation=False, bc_guide_share=0.25, bc_weight=0.6, model_eta_optimistic=True),
 }
 MPC_SETTINGS = ("exploration", "paper")
 
