@@ -138,7 +138,8 @@ class TrainConfig:
     model_eta_optimistic: bool = False
     """With model_eta_online: η̂ never exceeds the constant η (the estimate may find a DOF freer,
     never more clamped). Without it, a jammed peg's window says "clamped", the planner stops
-    pushing and stays stuck (noise-free guide: 16 of 70 starts stuck or tipped over, 0 with it)."""
+    pushing and stays stuck (noise-free guide: 16 of 70 starts stuck or tipped over, 0 with it).
+    On in the full-range preset (tuning seeds 166–207); on ±3° it made no difference."""
     mge_upright_above_deg: float = 0.0
     """MGE's guide rotates the peg upright while its measured tilt exceeds this, then the MPC
     inserts (needs task.observe_tilt; 0 = the MPC alone, the paper's). The full-range preset uses
