@@ -33,7 +33,7 @@ class EpisodeRecord:
     lppr_events: int
     """LPPR actions: the recovery at this episode's reset + steps flagged ``lppr_active``."""
     action_source: str
-    """'mpc' (MGE phase) or 'actor'."""
+    """'mpc' (MGE's guide acted: its first I episodes, or a guided replay) or 'actor'."""
     mpc_steps: int
     """Executed actions chosen by the MPC."""
     actor_steps: int

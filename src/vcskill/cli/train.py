@@ -43,7 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "actor, actor noise 0.1, actor frozen once learned, MGE's model estimating η "
                              "online; docs/agents.md); 'paper': the paper's literal Algorithm 1; 'full-range': "
                              "the default trained on tilts of ±9° with the measured tilt as an extra input and a "
-                             "guide that rotates the peg upright")
+                             "guide that rotates the peg upright (its planner's online η capped at the constant)")
     parser.add_argument("--no-tensorboard", action="store_true", help="do not write TensorBoard events")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
