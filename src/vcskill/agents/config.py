@@ -156,7 +156,7 @@ class TrainConfig:
     mge_mpc_labels: bool = False
     """DAgger with the planner: after the I episodes the MPC follows the actor's episodes (R_fitting
     fed with their stored steps) and every stored actor state the upright guide does not label joins
-    the cloning set labelled with the MPC's noise-free action. Needs MGE (0 = off, the paper's)."""
+    the cloning set labelled with the MPC's noise-free action. Needs MGE (false = off, the paper's)."""
     mpc_min_stiffness: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """With mpc_settings = 'paper': lower bound (k_x [N/m], k_y [N/m], k_w [N·m/rad]) of the MPC's
     stiffness (paper: none, i.e. 0). On the clamped-spring prior (13) the predicted motion does not
