@@ -295,9 +295,10 @@ def test_upright_guide_inserts_a_peg_that_bridges_the_mouth():
 
 
 def test_optimistic_eta_keeps_the_planner_from_stalling_on_a_jam():
-    """A peg that jams 4 mm into the hole: with η estimated online the window sees no motion in y,
-    η̂_y → 1, the planner predicts that no push moves the peg and stops pushing — it stalls to the
-    time-out. Capped at η0 (model_eta_optimistic), as with the constant η, it inserts. Both signs."""
+    """A peg that jams 3 mm into the hole: with η estimated online the window sees no motion in y,
+    η̂_y reaches 1 within 12 steps, the planner predicts that no push moves the peg and lifts its
+    reference instead — it stalls to the time-out. Capped at η0 (model_eta_optimistic), as with the
+    constant η, it pushes through and inserts. Both signs."""
     from vcskill.env import PegInHoleEnv
     from vcskill.rollout import Ending, Start, rollout
     from vcskill.task import TaskConfig
