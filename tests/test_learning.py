@@ -1,5 +1,7 @@
 """Issue 11 learning mechanisms: mirror symmetry, symmetric actor, BC demo buffer, presets."""
 
+import math
+
 import numpy as np
 import pytest
 import torch as th
@@ -228,8 +230,6 @@ def test_full_range_preset_and_its_guards():
 def test_observe_tilt_appends_the_measured_tilt_and_changes_nothing_else():
     """TaskConfig.observe_tilt: entry 13 is the peg's tilt from forward kinematics (normalized by the
     workspace angle); entries 0–12 are observation (8) exactly as without it."""
-    import math
-
     from vcskill.env import PegInHoleEnv
     from vcskill.task import TaskConfig
 
@@ -267,8 +267,6 @@ class _Guided:
         self.last = None
 
     def act(self, obs, info):
-        import math
-
         if self.last is not None and not info.get("lppr_active", False):
             self.mge.on_stored(*self.last, obs, _Exact())
         action, source = self.mge.act(obs, _Exact())

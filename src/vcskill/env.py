@@ -238,13 +238,7 @@ class PegInHoleEnv(gym.Env):
         options = dict(options or {})
         fixed_start = "angle_deg" in options or "offset_mm" in options or options.get("fresh", False)
         start_info: dict = {}
-        if (
-            self._pending_overload
-            and self.on_overload == "recover"
-            and not fixed_start
-            and seed is None
-            and self._recoveries_in_a_row < self.task.max_recoveries_in_a_row
-        ):
+        if self.recovery_pending and not fixed_start and seed is None:
             start_info = self._recover()
             if start_info.get("sim_error") or is_overload(self._last_wrench, self.task).any():
                 # the recovery failed: a fresh start, which still reports the LPPR event

@@ -97,6 +97,7 @@ class ModelGuidedExploration:
     """
 
     name = "mge"
+    mpc_labels = False  # the class default also serves mechanisms pickled before the option
 
     def __init__(self, task: TaskConfig, episodes: int = 10, model_n: int = 5, horizon: int = 1,
                  min_stiffness=(0.0, 0.0, 0.0), settings: str = "exploration", eta_online: bool = False,
