@@ -25,7 +25,8 @@ from vcskill.agents import (
 )
 from vcskill.agents.algorithms import load_algorithm, make_algorithm
 from vcskill.agents.checkpoint import latest_checkpoint
-from vcskill.agents.mge import ModelGuidedExploration
+from vcskill.agents.config import merge_changes
+from vcskill.agents.mge import MPCGuide
 from vcskill.cli import main
 from vcskill.cli.evaluate import parse_angles
 from vcskill.env import PegInHoleEnv
@@ -37,10 +38,10 @@ SHORT = TaskConfig(max_steps=12)
 
 
 def tiny(method: str, **changes) -> TrainConfig:
-    values = dict(method=method, episodes=3, seed=0, mge_episodes=1, task=SHORT, tensorboard=False,
-                  checkpoint_every=2)
-    values.update(changes)
-    return TrainConfig(**values)
+    """A short run; ``changes`` are top-level fields or whole tables (``guide={"episodes": 2}``)."""
+    base = {"method": method, "episodes": 3, "seed": 0, "task": SHORT, "guide": {"episodes": 1},
+            "run": {"tensorboard": False, "checkpoint_every": 2}}
+    return TrainConfig.from_dict(merge_changes(base, changes))
 
 
 def record_steps(env: PegInHoleEnv) -> list[dict]:
@@ -80,28 +81,35 @@ def steps_of(log):
 
 # --- configuration --------------------------------------------------------------------------
 def test_defaults_are_the_papers_hyperparameters():
+    from vcskill.planning.settings import PLANNERS
+
     c = TrainConfig()
-    assert (c.actor_learning_rate, c.critic_learning_rate) == (3e-4, 1e-4)
-    assert c.net_arch == (64, 64) and c.buffer_size == 9000 and c.batch_size == 100
-    assert c.noise_sigma == pytest.approx(0.1 * 2.0)  # 10 % of the normalized range [-1, 1]
-    assert c.gradient_steps == 1 and c.mge_episodes == 10 and c.model_n == 5 and c.mpc_horizon == 1
+    learner = c.learner
+    assert (learner.actor_learning_rate, learner.critic_learning_rate) == (3e-4, 1e-4)
+    assert learner.net_arch == (64, 64) and learner.buffer_size == 9000 and learner.batch_size == 100
+    assert learner.noise_sigma == pytest.approx(0.1 * 2.0)  # 10 % of the normalized range [-1, 1]
+    assert c.guide.episodes == 10 and all(p.model_n == 5 and p.horizon == 1 for p in PLANNERS.values())
     assert c.episodes == 110 and set(METHODS) >= {"ddpg", "mge", "imr", "td3", "sac", "mge-td3", "mge-sac"}
 
 
 def test_toml_round_trip_and_typed_errors(tmp_path):
-    config = TrainConfig(method="imr-td3", seed=7, net_arch=(32, 16), imr_ratio=0.25,
-                         task=TaskConfig(friction=0.3, reward_weights=(1.0, 0.5, 0.1)))
+    config = TrainConfig.from_dict({"method": "imr-td3", "seed": 7, "learner": {"net_arch": [32, 16]},
+                                    "imr": {"ratio": 0.25},
+                                    "task": {"friction": 0.3, "reward_weights": [1.0, 0.5, 0.1]}})
     assert TrainConfig.from_toml(config.to_toml()) == config
     path = tmp_path / "c.toml"
     path.write_text(config.to_toml())
-    assert load_config(path, seed=9, episodes=None) == config.replace(seed=9)
+    assert load_config(path, changes={"seed": 9}) == config.replace(seed=9)
 
     cases = {
         'episodes = "ten"': "episodes",
         "episodez = 3": "episodez",
         'method = "ppo"': "method",
-        "imr_ratio = 1.0": "imr_ratio",
-        "net_arch = 64": "net_arch",
+        "[imr]\nratio = 1.0": "imr.ratio",
+        "[learner]\nnet_arch = 64": "learner.net_arch",
+        "[learner]\nnet = 64": "learner.net",
+        "[run]\neval_every = -1": "run.eval_every",
+        '[guide]\neta = "sometimes"': "guide.eta",
         "[task]\nfriction = -1": "task.friction",
         "[task]\nmax_steps = 1.5": "task.max_steps",
         "[task]\nholes = 2": "task.holes",
@@ -114,13 +122,38 @@ def test_toml_round_trip_and_typed_errors(tmp_path):
         assert str(info.value).startswith(name)
 
 
+def test_a_config_of_the_flat_form_names_the_new_place_of_each_field():
+    text = "bc_weight = 0.2\nmge_episodes = 4\nn_step_returns = 3\neval_every = 5\n"
+    with pytest.raises(ConfigError) as info:
+        TrainConfig.from_toml(text)
+    message = str(info.value)
+    for old, new in (("bc_weight", "cloning.weight"), ("mge_episodes", "guide.episodes"),
+                     ("eval_every", "run.eval_every"), ("n_step_returns", "removed")):
+        assert f"{old} -> {new}" in message, message
+    with pytest.raises(ConfigError, match="planner"):
+        TrainConfig.from_toml("[task]\neta = [0.9, 0.9, 0.9]")  # η is the planner's now
+
+
+def test_the_config_has_at_most_30_fields_in_groups_that_reload():
+    import dataclasses
+
+    from vcskill.agents.config import GROUPS
+
+    config = TrainConfig()
+    top = [f.name for f in dataclasses.fields(config) if f.name not in GROUPS]
+    nested = [f for group in GROUPS.values() for f in dataclasses.fields(group)]
+    assert len(top) + len(nested) <= 30
+    text = config.to_toml()
+    assert all(f"[{name}]" in text for name in (*GROUPS, "task")) and TrainConfig.from_toml(text) == config
+
+
 # --- the learners -------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def smoke_runs(tmp_path_factory):
     """Every method, 3 episodes of ≤ 100 steps (≤ 300 steps), MGE for the first episode."""
     root = tmp_path_factory.mktemp("smoke")
     task = TaskConfig(max_steps=100)
-    return {m: train(tiny(m, task=task, checkpoint_every=3), root / m, plot=(m == "mge")) for m in METHODS}
+    return {m: train(tiny(m, task=task, run={"checkpoint_every": 3}), root / m, plot=(m == "mge")) for m in METHODS}
 
 
 def test_every_method_saves_a_policy_that_loads_and_acts(smoke_runs):
@@ -165,17 +198,18 @@ def test_ddpg_has_the_papers_networks_and_learning_rates(smoke_runs):
 
 # --- MGE (Algorithm 1) ---------------------------------------------------------------------------
 def test_mge_acts_with_the_mpc_for_the_first_i_episodes_then_with_the_actor(tmp_path):
-    config = tiny("mge", episodes=4, mge_episodes=2, noise_sigma=0.0)
+    config = tiny("mge", episodes=4, guide={"episodes": 2}, learner={"noise_sigma": 0.0})
     trainer = without_checkpoints(Trainer.fresh(config, tmp_path))
     log = record_steps(trainer.env)
     planned = []
-    plan = trainer.exploration.plan
-    trainer.exploration.plan = lambda obs: planned.append(plan(obs)) or planned[-1]
+    guide = trainer.exploration.guide
+    plan = guide.act
+    guide.act = lambda obs: planned.append(plan(obs)) or planned[-1]
     actor_matches = []
     step = trainer.env.step
 
     def check_actor(action):
-        if trainer.next_episode >= config.mge_episodes:  # the actor has not changed since it chose
+        if trainer.next_episode >= config.guide.episodes:  # the actor has not changed since it chose
             actor_matches.append(np.allclose(action, trainer.deterministic_policy(log[-1]["obs"] if log[-1]["reset"]
                                                                                    else log[-1]["next_obs"]),
                                              atol=1e-6))
@@ -184,52 +218,73 @@ def test_mge_acts_with_the_mpc_for_the_first_i_episodes_then_with_the_actor(tmp_
     trainer.env.step = check_actor
     result = trainer.run(plot=False)
     rows = read_csv(tmp_path / "episodes.csv")
-    first = sum(r.length for r in result.records[: config.mge_episodes])
+    first = sum(r.length for r in result.records[: config.guide.episodes])
     executed = [e["action"] for e in steps_of(log)]
-    assert len(planned) == first == trainer.exploration.calls
+    assert len(planned) == first == guide.calls
     assert np.array_equal(np.array(executed[:first]), np.array(planned, dtype=np.float32))
     assert actor_matches and all(actor_matches) and len(actor_matches) == len(executed) - first
     for row in rows:
-        mpc_phase = int(row["episode"]) <= config.mge_episodes
+        mpc_phase = int(row["episode"]) <= config.guide.episodes
         assert row["action_source"] == ("mpc" if mpc_phase else "actor")
         assert int(row["mpc_steps"]) == (int(row["length"]) if mpc_phase else 0)
         assert int(row["actor_steps"]) == (0 if mpc_phase else int(row["length"]))
     assert trainer.model._n_updates == len(executed)  # DDPG updated every step, MPC phase included
 
 
-def test_mpc_stiffness_floor_bounds_the_planned_stiffness():
+def test_the_paper_planner_picks_no_stiffness_and_the_exploration_planner_keeps_its_floor():
+    """On the clamped-spring prior (13) the predicted motion does not depend on k, so the bare cost of
+    eq. (10, 11) drives k to 0; the exploration settings bound it below (docs/planning.md)."""
+    from vcskill.planning.settings import EXPLORATION, PAPER
+
     task = TaskConfig()
     obs, _ = PegInHoleEnv(task).reset(seed=0)
-    free = ModelGuidedExploration(task, settings="paper").plan(obs)
-    floored = ModelGuidedExploration(task, min_stiffness=(1000.0, 1500.0, 2.0), settings="paper").plan(obs)
-    k_free = denormalize_action(free, task)[3:]
-    k_floor = denormalize_action(floored, task)[3:]
-    assert np.all(k_free < 1.0)  # the prior (13) does not tie motion to k: the plain planner picks k = 0
-    assert np.all(k_floor >= np.array([1000.0, 1500.0, 2.0]) - 1e-6)
-    with pytest.raises(ConfigError, match="mpc_min_stiffness"):
-        TrainConfig(mpc_min_stiffness=(5000.0, 0.0, 0.0))
-    # the default exploration planner keeps its own floor (docs/planning.md)
-    from vcskill.agents.mge import EXPLORATION_STIFFNESS_FLOOR
-
-    explored = denormalize_action(ModelGuidedExploration(task).plan(obs), task)[3:]
-    assert np.all(explored >= np.array(EXPLORATION_STIFFNESS_FLOOR) * task.stiffness_limit - 1e-6)
-    with pytest.raises(ConfigError, match="mpc_settings"):
-        TrainConfig(mpc_settings="bogus")
+    k_free = denormalize_action(MPCGuide(task, PAPER).act(obs), task)[3:]
+    assert np.all(k_free < 1.0)
+    explored = denormalize_action(MPCGuide(task, EXPLORATION).act(obs), task)[3:]
+    assert np.all(explored >= np.array(EXPLORATION.stiffness_floor) * task.stiffness_limit - 1e-6)
+    with pytest.raises(ConfigError, match="guide.planner"):
+        TrainConfig.from_dict({"guide": {"planner": "bogus"}})
 
 
 OVERLOADING = TaskConfig(max_steps=12, force_limit_xy_N=4.0, torque_limit_Nm=0.05, start_gap_mm=0.0)
 """Low limits: the first contact overloads."""
 
 
+def test_a_skipped_first_step_leaves_the_previous_episodes_terminal_transition_terminal(tmp_path):
+    """A step the learner does not store (a simulation error, or LPPR) at t = 0 must not touch the
+    transition before it: that one ended the previous episode and may be terminal. (The code before
+    this test marked it a time-out, so SB3 bootstrapped through a terminal state: done 1 → 0.)"""
+    shallow = TaskConfig(max_steps=30, success_depth_fraction=0.05)  # the guide inserts 1.8 mm at once
+    config = tiny("mge", episodes=2, guide={"episodes": 2}, task=shallow)
+    trainer = without_checkpoints(Trainer.fresh(config, tmp_path))
+    first = trainer.run_episode()
+    assert first.overloads or first.success  # the episode terminated
+    buffer = trainer.model.replay_buffer
+    last = (buffer.pos - 1) % buffer.buffer_size
+    assert buffer.dones[last, 0] == 1.0 and buffer.timeouts[last, 0] == 0.0
+    step, calls = trainer.env.step, []
+
+    def failing_first_step(action):
+        obs, reward, terminated, truncated, info = step(action)
+        calls.append(1)
+        return obs, reward, terminated, truncated, {**info, "sim_error": len(calls) == 1}
+
+    trainer.env.step = failing_first_step
+    assert trainer.run_episode().skipped >= 1
+    assert buffer.dones[last, 0] == 1.0 and buffer.timeouts[last, 0] == 0.0  # SB3's target: r, no bootstrap
+
+
 @pytest.mark.parametrize("on_overload", ["continue", "recover"])
 def test_no_lppr_transition_reaches_the_replay_buffer_or_r_fitting(tmp_path, on_overload):
     # the bare paper planner drives into the low limits quickly, which is what this test needs
-    config = tiny("mge", episodes=5, mge_episodes=5, task=OVERLOADING, on_overload=on_overload, mpc_settings="paper")
+    config = tiny("mge", episodes=5, guide={"episodes": 5, "planner": "paper", "eta": "constant"}, task=OVERLOADING,
+                  on_overload=on_overload)
     trainer = without_checkpoints(Trainer.fresh(config, tmp_path))
     log = record_steps(trainer.env)
     fitted = []
-    observe = trainer.exploration.mpc.observe
-    trainer.exploration.mpc.observe = lambda s, a, s2: (fitted.append((s.copy(), a.copy(), s2.copy())),
+    mpc = trainer.exploration.guide.mpc
+    observe = mpc.observe
+    mpc.observe = lambda s, a, s2: (fitted.append((s.copy(), a.copy(), s2.copy())),
                                                         observe(s, a, s2))
     result = trainer.run(plot=False)
     steps = steps_of(log)
@@ -298,7 +353,7 @@ def test_imagination_rollouts_follow_the_model_and_score_by_eq_10_11():
 
 
 def test_imr_mixes_flagged_synthetic_transitions_at_the_ratio(smoke_runs, tmp_path):
-    config = tiny("imr", episodes=2, imr_ratio=0.3, imr_rollout_length=4, imr_rollouts_per_step=2)
+    config = tiny("imr", episodes=2, imr={"ratio": 0.3, "rollout_length": 4})
     trainer = Trainer.fresh(config, tmp_path)
     result = trainer.run(plot=False)
     buffer = trainer.model.replay_buffer
@@ -309,9 +364,9 @@ def test_imr_mixes_flagged_synthetic_transitions_at_the_ratio(smoke_runs, tmp_pa
     real_rows = {row.tobytes() for row in buffer.real_transitions()["obs"]}
     syn_rows = {row.tobytes() for row in synthetic["obs"]}
     for _ in range(20):
-        batch = buffer.sample(config.batch_size)
+        batch = buffer.sample(config.learner.batch_size)
         mask = buffer.last_synthetic_mask
-        assert mask.sum() == round(0.3 * config.batch_size)
+        assert mask.sum() == round(0.3 * config.learner.batch_size)
         for row, flagged in zip(batch.observations.numpy(), mask, strict=True):
             assert row.tobytes() in (syn_rows if flagged else real_rows)
     # plain DDPG's buffer never mixes
@@ -321,8 +376,9 @@ def test_imr_mixes_flagged_synthetic_transitions_at_the_ratio(smoke_runs, tmp_pa
 
 # --- checkpoints, resume -----------------------------------------------------------------------
 @pytest.mark.parametrize("method", ["mge", "imr"])
-def test_resume_gives_the_uninterrupted_run(tmp_path, method):
-    config = tiny(method, episodes=4, seed=3, mge_episodes=1, checkpoint_every=2, eval_every=1, eval_starts=2)
+def test_resume_gives_the_uninterrupted_run(tmp_path, monkeypatch, method):
+    monkeypatch.setattr("vcskill.agents.callbacks.EVAL_STARTS", 2)
+    config = tiny(method, episodes=4, seed=3, run={"checkpoint_every": 2, "eval_every": 1})
     whole = train(config, tmp_path / "whole", plot=False)
     train(config.replace(episodes=2), tmp_path / "halves", plot=False)
     halves = resume(tmp_path / "halves", episodes=4, plot=False)
@@ -410,9 +466,12 @@ def test_parse_angles():
             parse_angles(bad)
 
 
-def test_periodic_evaluation_is_logged_and_does_not_change_training(tmp_path):
-    plain = train(tiny("td3", episodes=4), tmp_path / "plain", plot=False)
-    evaluated = train(tiny("td3", episodes=4, eval_every=2, eval_starts=2), tmp_path / "eval", plot=False)
+def test_periodic_evaluation_is_logged_and_does_not_change_training(tmp_path, monkeypatch):
+    """Without the freeze (which acts on it) an evaluation leaves the training episodes as they were."""
+    monkeypatch.setattr("vcskill.agents.callbacks.EVAL_STARTS", 2)
+    quiet = {"freeze_actor": False, "keep_best_policy": False}
+    plain = train(tiny("td3", episodes=4, run={"eval_every": 0, **quiet}), tmp_path / "plain", plot=False)
+    evaluated = train(tiny("td3", episodes=4, run={"eval_every": 2, **quiet}), tmp_path / "eval", plot=False)
     scores = [r.eval_success for r in evaluated.records]
     assert scores[0] is None and scores[2] is None and all(s in (0.0, 0.5, 1.0) for s in scores[1::2])
     for a, b in zip(plain.records, evaluated.records, strict=True):

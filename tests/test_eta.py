@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from vcskill.models import ClampingEstimator, KalmanLocalModel, OnlineEtaPrior, SpringPrior
+from vcskill.models.prior import PAPER_ETA
 from vcskill.task import TaskConfig
 
 TASK = TaskConfig()
@@ -103,7 +104,7 @@ def test_online_prior_becomes_exact_on_its_own_dynamics():
     for s, a, s_next in data[5:]:
         np.testing.assert_allclose(prior.mean(s, a), s_next, atol=1e-9)
     prior.reset()
-    np.testing.assert_array_equal(prior.eta, TASK.eta)
+    np.testing.assert_array_equal(prior.eta, PAPER_ETA)
 
 
 def test_klmf_with_online_eta_beats_constant_eta_on_unclamped_data():
@@ -118,17 +119,36 @@ def test_klmf_with_online_eta_beats_constant_eta_on_unclamped_data():
     assert online.eta_online and not constant.eta_online
 
 
-def test_train_config_option_and_exploration_model():
+def test_train_config_option_and_guide_model():
     from vcskill.agents.config import TrainConfig
-    from vcskill.agents.mge import EXPLORATION_ETA, exploration_model
+    from vcskill.planning.settings import EXPLORATION, guide_model
     from vcskill.task import ConfigError
 
-    config = TrainConfig(model_eta_online=False)
-    assert TrainConfig.from_toml(config.to_toml()) == config and TrainConfig().model_eta_online
-    assert not TrainConfig.from_preset("paper").model_eta_online
-    with pytest.raises(ConfigError, match="model_eta_online"):
-        TrainConfig(model_eta_online="yes")
-    model = exploration_model(TASK, eta_online=True)
+    config = TrainConfig.from_dict({"guide": {"eta": "constant"}})
+    assert TrainConfig.from_toml(config.to_toml()) == config and TrainConfig().guide.eta == "online"
+    assert TrainConfig.from_preset("paper").guide.eta == "constant"
+    with pytest.raises(ConfigError, match="guide.eta"):
+        TrainConfig.from_dict({"guide": {"eta": "yes"}})
+    model = guide_model(TASK, EXPLORATION, "online")
     assert isinstance(model.prior, OnlineEtaPrior) and model.residual_fit
-    np.testing.assert_array_equal(model.prior.estimator.eta0, EXPLORATION_ETA)
-    assert not isinstance(exploration_model(TASK).prior, OnlineEtaPrior)
+    np.testing.assert_array_equal(model.prior.estimator.eta0, EXPLORATION.eta)
+    assert not isinstance(guide_model(TASK, EXPLORATION).prior, OnlineEtaPrior)
+
+
+@pytest.mark.parametrize("eta_online", [True, False])
+def test_residual_fit_is_exact_at_its_points_with_eta_online(eta_online):
+    """KLMF fitting eq. (12) to the prior's residual: on noise-free data of eq. (13) with η = (0.2, 0.5,
+    0.3), z = ŝ'_prior + fit reproduces s' at the 5 fitted transitions (to the ridge's shrinkage).
+    Each residual must be taken against the η̂ in force when z is formed, not the η̂ of its own update
+    (as shipped before: max |z − s'| 0.33)."""
+    from vcskill.planning.settings import EXPLORATION
+
+    model = KalmanLocalModel(TASK, n=5, eta=np.array(EXPLORATION.eta), residual_fit=True, eta_online=eta_online)
+    data = transitions((0.2, 0.5, 0.3), 5, seed=3)
+    for s, a, s_next in data:
+        model.update(s, a, s_next)
+    if eta_online:
+        assert np.abs(model.prior.eta - EXPLORATION.eta).max() > 0.1  # η̂ moved while the window filled
+    errors = [np.abs(model.linear.mean_x(np.concatenate([s, a])) + model.prior.mean(s, a) - s_next).max()
+              for s, a, s_next in data]
+    assert max(errors) < 0.01, errors

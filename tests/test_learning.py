@@ -1,5 +1,6 @@
 """Issue 11 learning mechanisms: mirror symmetry, symmetric actor, BC demo buffer, presets."""
 
+import csv
 import math
 
 import numpy as np
@@ -7,7 +8,7 @@ import pytest
 import torch as th
 
 from vcskill.agents import TrainConfig
-from vcskill.agents.config import PRESETS
+from vcskill.agents.config import PRESETS, GuideConfig
 from vcskill.agents.symmetry import ACT_SIGN, OBS_SIGN, mirror_action, mirror_error, mirror_obs
 
 
@@ -28,7 +29,7 @@ def test_symmetric_actor_is_equivariant():
     from vcskill.env import PegInHoleEnv
 
     env = PegInHoleEnv()
-    model = make_algorithm(TrainConfig(symmetric_actor=True, seed=3), env.observation_space, env.action_space)
+    model = make_algorithm(TrainConfig(seed=3), env.observation_space, env.action_space)  # symmetric by default
     obs = th.as_tensor(np.random.default_rng(0).normal(size=(64, 13)).astype(np.float32))
     with th.no_grad():
         direct, mirrored = model.actor(obs), model.actor(mirror_obs(obs))
@@ -44,8 +45,8 @@ def test_demo_buffer_holds_exactly_the_stored_mpc_steps(tmp_path, on_overload):
     from vcskill.task import TaskConfig
 
     task = TaskConfig(max_steps=12, force_limit_xy_N=4.0, torque_limit_Nm=0.05, start_gap_mm=0.0)  # overloads
-    config = TrainConfig(method="mge", episodes=4, mge_episodes=2, seed=5, tensorboard=False, bc_weight=0.4,
-                         task=task, on_overload=on_overload)
+    config = TrainConfig.from_dict({"method": "mge", "episodes": 4, "seed": 5, "task": task, "on_overload": on_overload,
+                                    "guide": {"episodes": 2}, "cloning": {"weight": 0.4}, "run": {"tensorboard": False}})
     trainer = Trainer.fresh(config, tmp_path)
     records = [trainer.run_episode() for _ in range(4)]
     assert sum(r.overloads for r in records) > 0
@@ -63,22 +64,26 @@ def test_demo_buffer_holds_exactly_the_stored_mpc_steps(tmp_path, on_overload):
 
 def test_paper_preset_turns_every_new_mechanism_off():
     paper = TrainConfig.from_preset("paper")
-    assert paper.bc_weight == 0 and not paper.symmetric_actor and not paper.bc_self_imitation
-    assert paper.actor_noise_scale == 1.0 and paper.noise_sigma == 0.2 and paper.n_step_returns == 1
-    assert set(PRESETS["paper"]) <= set(TrainConfig.__dataclass_fields__)
+    assert paper.cloning.weight == 0 and not paper.learner.symmetric_actor and not paper.cloning.self_imitation
+    assert paper.learner.actor_noise_scale == 1.0 and paper.learner.noise_sigma == 0.2
+    assert paper.guide.planner == "paper" and paper.guide.eta == "constant" and paper.guide.episodes == 10
+    assert not paper.run.freeze_actor and not paper.run.keep_best_policy
     default = TrainConfig()
-    assert default.bc_weight == 0.4 and default.symmetric_actor and default.bc_self_imitation
-    assert default.actor_noise_scale * default.noise_sigma == pytest.approx(0.1)
-    differing = {k for k in TrainConfig.__dataclass_fields__ if getattr(paper, k) != getattr(default, k)}
-    assert differing == {k for k, v in PRESETS["paper"].items() if getattr(default, k) != v}
+    assert default.cloning.weight == 0.4 and default.learner.symmetric_actor and default.cloning.self_imitation
+    assert default.learner.actor_noise_scale * default.learner.noise_sigma == pytest.approx(0.1)
+    assert TrainConfig.from_preset("paper-learner") == paper.replace(guide=GuideConfig(eta="constant"))
+    for name, fields in PRESETS.items():  # every preset is a valid config that reloads from its TOML
+        config = TrainConfig.from_preset(name)
+        assert TrainConfig.from_toml(config.to_toml()) == config, name
 
 
 @pytest.mark.parametrize("method", ["mge", "ddpg"])
 def test_paper_preset_reproduces_the_log_of_the_code_before_the_recipe(tmp_path, monkeypatch, method):
     """tests/data/paper-*-seed0-10ep.csv were written by the code before issue 11 (commit 7f55e77,
     `vcskill train --method M --episodes 10 --seed 0 --eval-every 5`). The paper preset writes the same
-    bytes — with the settling refinement and the retry turned off, the physics changes since that
-    alter these runs (docs/task.md; without the retry off, a failing step of the MGE run differs)."""
+    bytes in every training column — with the settling refinement and the retry turned off, the physics changes since that
+    alter these runs (docs/task.md; without the retry off, a failing step of the MGE run differs). The
+    preset was called 'paper' then; it is 'paper-learner' now ('paper' plans with the bare planner)."""
     import functools
     from pathlib import Path
 
@@ -87,13 +92,28 @@ def test_paper_preset_reproduces_the_log_of_the_code_before_the_recipe(tmp_path,
 
     monkeypatch.setattr("vcskill.sim.robot.PhysicsConfig", functools.partial(PhysicsConfig, settle_refine_after=10**9,
                                                                            settle_retry_factor=1))
-    config = TrainConfig.from_preset("paper", method=method, episodes=10, seed=0, eval_every=5, tensorboard=False)
+    config = TrainConfig.from_preset("paper-learner", {"method": method, "episodes": 10, "seed": 0,
+                                                        "run": {"eval_every": 5, "tensorboard": False}})
     train(config, tmp_path / "run", plot=False)
     golden = Path(__file__).parent / "data" / f"paper-{method}-seed0-10ep.csv"
-    assert (tmp_path / "run" / "episodes.csv").read_bytes() == golden.read_bytes()
+    ours, theirs = (list(csv.DictReader(open(path, newline=""))) for path in (tmp_path / "run" / "episodes.csv", golden))
+    assert len(ours) == len(theirs) and list(ours[0]) == list(theirs[0])
+    for a, b in zip(ours, theirs, strict=True):
+        for column in a:
+            if column in PROCESSOR_DEPENDENT and a[column]:
+                assert float(a[column]) == pytest.approx(float(b[column]), rel=1e-6), column
+            else:
+                assert a[column] == b[column], column
 
 
-def test_the_run_delivers_its_best_evaluated_policy(tmp_path):
+PROCESSOR_DEPENDENT = ("episode_return", "eval_return")
+"""The float columns of an episodes.csv that differ across processors in the last float32 bits of the
+actor's outputs (torch's CPU kernels): measured on an AMD EPYC, episode 1 of the DDPG file returns
+−2.263475910427326 against −2.2634759779046787 in the golden file, from the code that wrote the file
+as well as from today's; every integer column (lengths, successes, step counts) is the same."""
+
+
+def test_the_run_delivers_its_best_evaluated_policy(tmp_path, monkeypatch):
     """keep_best_policy: policy.zip is the policy of the best periodic evaluation (latest among ties),
     and evaluating it again on the same fixed starts gives that evaluation's success exactly."""
     import json
@@ -103,8 +123,9 @@ def test_the_run_delivers_its_best_evaluated_policy(tmp_path):
     from vcskill.env import PegInHoleEnv
     from vcskill.rollout import evaluation_starts
 
-    config = TrainConfig(method="mge", episodes=6, mge_episodes=2, seed=1, eval_every=1, eval_starts=4,
-                         tensorboard=False)
+    monkeypatch.setattr("vcskill.agents.callbacks.EVAL_STARTS", 4)
+    config = TrainConfig.from_dict({"method": "mge", "episodes": 6, "seed": 1, "guide": {"episodes": 2},
+                                    "run": {"eval_every": 1, "tensorboard": False}})
     result = train(config, tmp_path / "run", plot=False)
     scores = [r.eval_success for r in result.records]
     best = max(range(len(scores)), key=lambda i: (scores[i], i)) + 1
@@ -116,113 +137,64 @@ def test_the_run_delivers_its_best_evaluated_policy(tmp_path):
         assert np.mean([o.success for o in evaluate_starts(policy.act, env, starts)]) == expected, name
 
 
-@pytest.mark.parametrize("after, verdicts, cut_at", [
-    (1, "TSSS", 1),  # the first evaluation at ≥ 0.9 cuts
-    (2, "STSS", 3),  # two in a row: the lone success at 0 does not
-])
-def test_consolidation_cuts_the_actor_rate_once_when_learned(tmp_path, after, verdicts, cut_at):
-    """consolidate_lr_factor: once consolidate_after evaluations in a row reach the threshold, the
-    actor's rate is multiplied, once."""
+@pytest.mark.parametrize("verdicts, cut_at", [("TSSS", 2), ("TTST", 3), ("TTTT", 5)])
+def test_the_freeze_sets_the_actor_rate_to_zero_once_every_start_inserts(tmp_path, monkeypatch, verdicts, cut_at):
+    """run.freeze_actor: the first periodic evaluation at 1.0 sets the actor's rate to 0 for good; the
+    critic keeps its rate. Verdicts per evaluation: S = every start inserted, T = a time-out."""
     import dataclasses
 
+    from vcskill.agents.callbacks import PeriodicEvaluation
     from vcskill.agents.training import Trainer
     from vcskill.rollout import Ending
     from vcskill.task import TaskConfig
 
-    config = TrainConfig(method="ddpg", episodes=4, eval_every=1, eval_starts=1, consolidate_lr_factor=0.1,
-                         consolidate_after=after, tensorboard=False, task=TaskConfig(max_steps=5))
+    monkeypatch.setattr("vcskill.agents.callbacks.EVAL_STARTS", 1)
+    config = TrainConfig.from_dict({"method": "ddpg", "episodes": 4, "task": TaskConfig(max_steps=5),
+                                    "run": {"eval_every": 1, "tensorboard": False}})
     trainer = Trainer.fresh(config, tmp_path)
     endings = {"S": Ending.SUCCESS, "T": Ending.TIME_OUT}
-    real, verdicts = trainer.evaluate, iter([endings[v] for v in verdicts])
+    evaluation = next(c for c in trainer.callbacks if isinstance(c, PeriodicEvaluation))
+    real, verdicts = evaluation.evaluate, iter([endings[v] for v in verdicts])
 
-    def evaluate():
-        outcomes, first, returns = real()
+    def evaluate(policy):
+        outcomes, first, returns = real(policy)
         ending = next(verdicts)
         return [dataclasses.replace(o, ending=ending) for o in outcomes], first, returns
 
-    trainer.evaluate = evaluate
+    evaluation.evaluate = evaluate
     rates = []
     for _ in range(4):
         trainer.run_episode()
         rates.append(trainer.model.actor_learning_rate)
-    assert rates == pytest.approx([3e-4] * cut_at + [3e-5] * (4 - cut_at))
-    group = trainer.model.actor.optimizer.param_groups[0]
+    assert rates == [3e-4] * (cut_at - 1) + [0.0] * (5 - cut_at)
     trainer.model.train(gradient_steps=1, batch_size=4)
-    assert group["lr"] == pytest.approx(3e-5) and trainer.model.critic.optimizer.param_groups[0]["lr"] == 1e-4
+    expected_actor = 0.0 if cut_at <= 4 else 3e-4
+    assert trainer.model.actor.optimizer.param_groups[0]["lr"] == expected_actor
+    assert trainer.model.critic.optimizer.param_groups[0]["lr"] == 1e-4
 
 
-def test_failed_evaluation_starts_are_run_again_guided(tmp_path):
-    """mge_guide_failures: once the I guided episodes are over, the next episodes after an evaluation
-    start from the starts it failed (at most that many, in their order), the MPC acts in them and
-    their stored steps are demonstrations; an evaluation within the first I episodes queues nothing."""
-    import dataclasses
-
+def test_no_evaluations_with_the_freeze_or_best_policy_is_a_clear_error():
+    """eval_every = 0 would silently drop the freeze and best-policy delivery of the recipe."""
     from vcskill.agents.config import ConfigError
-    from vcskill.agents.training import Trainer
-    from vcskill.rollout import Ending
-    from vcskill.task import TaskConfig
 
-    config = TrainConfig(method="mge", episodes=9, mge_episodes=4, eval_every=3, eval_starts=3, mge_guide_failures=2,
-                         tensorboard=False, task=TaskConfig(max_steps=4))
-    trainer = Trainer.fresh(config, tmp_path)
-    starts = trainer._eval_starts
-    real, verdicts = trainer.evaluate, iter(["FFF", "FFF", "SSS"])
-
-    def evaluate():  # the verdicts per start, in order; the physics of the episodes is untouched
-        outcomes, first, returns = real()
-        endings = [{"S": Ending.SUCCESS, "F": Ending.TIME_OUT}[v] for v in next(verdicts)]
-        return [dataclasses.replace(o, ending=e) for o, e in zip(outcomes, endings, strict=True)], first, returns
-
-    trainer.evaluate = evaluate
-    resets = []
-    reset = trainer.env.reset
-    trainer.env.reset = lambda **kw: resets.append(kw.get("options")) or reset(**kw)
-    records = [trainer.run_episode() for _ in range(9)]
-    assert [r.action_source for r in records] == ["mpc"] * 4 + ["actor"] * 2 + ["mpc"] * 2 + ["actor"]
-    assert resets[:6] == [None] * 6 and resets[8] is None  # episode 3's failures were in the MPC phase
-    assert resets[6] == starts[0].options() and resets[7] == starts[1].options()  # two of three, in order
-    assert trainer.demos.added["mpc"] == sum(r.stored for r in records if r.action_source == "mpc")
-    with pytest.raises(ConfigError, match="mge_guide_failures"):
-        TrainConfig(method="ddpg", eval_every=5, mge_guide_failures=1)
-    with pytest.raises(ConfigError, match="mge_guide_failures"):
-        TrainConfig(method="mge", eval_every=0, mge_guide_failures=1)
-    with pytest.raises(ConfigError, match="mge_guide_failures"):
-        TrainConfig(method="mge", eval_every=2, mge_guide_failures=2)  # the actor would never act
-
-
-def test_mpc_labels_every_stored_actor_state_with_the_planners_action(tmp_path):
-    """mge_mpc_labels (DAgger with the planner): each stored actor step adds one demonstration, the
-    MPC's action at that state — inside the planner's box (k ≥ its stiffness floor), not the actor's."""
-    from vcskill.agents.mge import EXPLORATION_STIFFNESS_FLOOR
-    from vcskill.agents.training import Trainer
-    from vcskill.task import TaskConfig
-
-    config = TrainConfig(method="mge", episodes=3, mge_episodes=1, seed=2, mge_mpc_labels=True, tensorboard=False,
-                         bc_self_imitation=False, task=TaskConfig(max_steps=8))
-    trainer = Trainer.fresh(config, tmp_path)
-    records = [trainer.run_episode() for _ in range(3)]
-    demos, n_mpc = trainer.demos, records[0].stored
-    assert records[0].action_source == "mpc" and {r.action_source for r in records[1:]} == {"actor"}
-    assert demos.size() == sum(r.stored for r in records) and demos.added["mpc"] == demos.size()
-    labels = demos.actions[n_mpc:demos.size()]
-    actor = trainer.model.replay_buffer.real_transitions()["actions"][n_mpc:demos.size()]
-    assert np.all(labels[:, 3:] >= 2 * np.array(EXPLORATION_STIFFNESS_FLOOR) - 1 - 1e-6)
-    assert not np.allclose(labels, actor)
-    assert trainer.exploration.calls >= demos.size()  # one plan per MPC step and per label
+    with pytest.raises(ConfigError, match="run.freeze_actor and run.keep_best_policy"):
+        TrainConfig.from_dict({"run": {"eval_every": 0}})
+    plain = TrainConfig.from_dict({"run": {"eval_every": 0, "freeze_actor": False, "keep_best_policy": False}})
+    assert plain.run.eval_every == 0 and TrainConfig().run.eval_every == 5
 
 
 def test_full_range_preset_and_its_guards():
     from vcskill.agents.config import ConfigError
     from vcskill.task import TaskConfig
 
-    full = TrainConfig.from_preset("full-range", method="mge")
-    assert full.task.train_angle_range_deg == 9.0 and full.task.observe_tilt and full.mge_upright_above_deg == 3.0
-    assert full.mge_guide_labels and full.bc_guide_share == 0.25 and not full.bc_self_imitation
-    assert full.bc_weight == 0.6 and full.model_eta_online  # cloning weight tuned for the full range; η as the default
-    assert full.model_eta_optimistic  # … capped at η0 (tuning seeds 166–207)
+    full = TrainConfig.from_preset("full-range", {"method": "mge"})
+    assert full.task.train_angle_range_deg == 9.0 and full.task.observe_tilt and full.guide.upright_above_deg == 3.0
+    assert full.cloning.guide_share == 0.25 and not full.cloning.self_imitation
+    assert full.cloning.weight == 0.6  # cloning weight tuned for the full range
+    assert full.guide.eta == "optimistic"  # η online, capped at η0 (tuning seeds 166–207)
     assert TrainConfig.from_toml(full.to_toml()) == full
     with pytest.raises(ConfigError, match="observe_tilt"):
-        TrainConfig(mge_upright_above_deg=3.0)  # the guide needs the measured tilt
+        TrainConfig.from_dict({"guide": {"upright_above_deg": 3.0}})  # the guide needs the measured tilt
     with pytest.raises(ConfigError, match="ImR"):
         TrainConfig(method="imr", task=TaskConfig(observe_tilt=True))
 
@@ -257,9 +229,9 @@ class _Guided:
     """MGE's guide (its MPC, and the upright guide if upright_above_deg > 0) as a rollout controller."""
 
     def __init__(self, task, upright_above_deg=0.0, **options):
-        from vcskill.agents.mge import ModelGuidedExploration
+        from vcskill.agents.mge import ModelGuidedExploration, make_guide
 
-        self.mge = ModelGuidedExploration(task, upright_above_deg=upright_above_deg, **options)
+        self.mge = ModelGuidedExploration(make_guide(task, upright_above_deg=upright_above_deg, **options))
         self.tilts = []
 
     def reset(self):
@@ -292,25 +264,28 @@ def test_upright_guide_inserts_a_peg_that_bridges_the_mouth():
         assert not rollout(env, _Guided(task, 0.0), start, seed=0).success
 
 
-def test_optimistic_eta_keeps_the_planner_from_stalling_on_a_jam():
-    """A peg that jams 3 mm into the hole: with η estimated online the window sees no motion in y,
-    η̂_y reaches 1 within 12 steps, the planner predicts that no push moves the peg and lifts its
-    reference instead — it stalls to the time-out. Capped at η0 (model_eta_optimistic), as with the
-    constant η, it pushes through and inserts. Both signs."""
+def test_optimistic_eta_keeps_the_planner_pushing_through_a_jam():
+    """A peg that jams 3 mm into the hole: with η estimated online the window sees little motion in y,
+    η̂_y rises, the planner predicts that a push barely moves the peg and lifts its reference — it
+    inserts, but slowly (87 steps here). Capped at η0 (guide.eta = 'optimistic'), as with the
+    constant η, it pushes through (37 steps). Both signs. (Before KLMF's residuals were recomputed
+    against the current η̂, the online guide stalled here to the time-out below 10 mm.)"""
     from vcskill.env import PegInHoleEnv
-    from vcskill.rollout import Ending, Start, rollout
+    from vcskill.rollout import Start, rollout
     from vcskill.task import TaskConfig
 
     env = PegInHoleEnv(TaskConfig())
     for start in (Start(1.0, 0.0), Start(-1.0, 0.0)):
-        stalled = rollout(env, _Guided(env.task, eta_online=True), start, seed=0)
-        assert stalled.ending is Ending.TIME_OUT and stalled.depth_mm < 10.0
-        assert rollout(env, _Guided(env.task, eta_online=True, eta_optimistic=True), start, seed=0).success
-        assert rollout(env, _Guided(env.task), start, seed=0).success
+        steps = {}
+        for eta in ("online", "optimistic", "constant"):
+            outcome = rollout(env, _Guided(env.task, eta=eta), start, seed=0)
+            assert outcome.success, (eta, start)
+            steps[eta] = outcome.steps
+        assert steps["optimistic"] < 0.6 * steps["online"] and steps["constant"] < 0.6 * steps["online"], steps
 
 
 def test_guide_labels_are_the_upright_step_for_every_visited_bridged_state(tmp_path):
-    """mge_guide_labels (DAgger): each stored actor state whose measured tilt exceeds the guide's
+    """The upright guide's DAgger labels: each stored actor state whose measured tilt exceeds the guide's
     threshold joins the cloning set labelled with upright_action; no other state does."""
     from vcskill.agents.cloning import SOURCES
     from vcskill.agents.mge import upright_action
@@ -318,8 +293,8 @@ def test_guide_labels_are_the_upright_step_for_every_visited_bridged_state(tmp_p
     from vcskill.task import TaskConfig
 
     task = TaskConfig(observe_tilt=True, train_angle_range_deg=9.0, max_steps=8)
-    config = TrainConfig(method="mge", episodes=4, mge_episodes=1, seed=2, tensorboard=False, task=task,
-                         mge_upright_above_deg=3.0)
+    config = TrainConfig.from_dict({"method": "mge", "episodes": 4, "seed": 2, "task": task,
+                                    "guide": {"episodes": 1, "upright_above_deg": 3.0}, "run": {"tensorboard": False}})
     trainer = Trainer.fresh(config, tmp_path)
     records = [trainer.run_episode() for _ in range(4)]
     demos, real = trainer.demos, trainer.model.replay_buffer.real_transitions()

@@ -14,7 +14,7 @@ def test_prior_predicts_e_and_f_of_a_peg_clamped_on_the_floor():
     env = PegInHoleEnv(task, normalized=False)
     obs, _ = _push_to_floor(env, 20.0)
     prior = SpringPrior(task)
-    eta = np.asarray(task.eta)
+    eta = np.asarray(prior.eta)
     for dy in (-0.3e-3, -0.2e-3, 0.1e-3):  # press harder twice, then ease off (still in contact)
         action = np.array([0.0, dy, 0.0, 1000.0, 4000.0, 50.0])
         next_obs, *_ = env.step(action)

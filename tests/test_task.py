@@ -26,7 +26,7 @@ def test_paper_limits(task):
 @pytest.mark.parametrize(
     "field, value",
     [("hole_width_mm", 22.9), ("force_limit_xy_N", -1.0), ("torque_limit_Nm", float("nan")),
-     ("max_steps", 0), ("eta", (0.9, 1.2, 0.9)), ("peg_length_mm", 10.0), ("friction", -0.1)],
+     ("max_steps", 0), ("peg_length_mm", 10.0), ("friction", -0.1)],
 )
 def test_bad_config_names_the_field(field, value):
     with pytest.raises(ConfigError) as err:

@@ -113,9 +113,7 @@ class TaskConfig:
     """Standard deviation of Gaussian noise on the sensed force (torque noise scales by
     torque_limit/force_limit)."""
 
-    # --- models ---
-    eta: tuple[float, float, float] = (0.99, 0.99, 0.99)
-    """Clamping probabilities η of the prior, eq. (13)."""
+    # --- episodes ---
     max_recoveries_in_a_row: int = 3
     """After this many LPPR-recovered starts in a row, reset draws a fresh start."""
 
@@ -157,8 +155,6 @@ class TaskConfig:
             raise ConfigError("max_steps", f"must be a positive integer, got {self.max_steps!r}")
         if len(self.reward_weights) != 3 or any(w < 0 for w in self.reward_weights):
             raise ConfigError("reward_weights", "must be three non-negative numbers")
-        if len(self.eta) != 3 or any(not 0 <= x <= 1 for x in self.eta):
-            raise ConfigError("eta", "must be three probabilities in [0, 1]")
         if self.start_reference not in ("pose", "axis"):
             raise ConfigError("start_reference", f"must be 'pose' or 'axis', got {self.start_reference!r}")
         if not isinstance(self.observe_tilt, bool):
@@ -237,10 +233,13 @@ class TaskConfig:
         """Build from a mapping (e.g. a TOML table); unknown keys are an error naming the key."""
         known = {f.name for f in dataclasses.fields(cls)}
         for key in values:
+            if key == "eta":
+                raise ConfigError(key, "η is no longer a task field: it is the planner's "
+                                  "(vcskill.planning.settings; guide.planner and guide.eta in a TrainConfig)")
             if key not in known:
                 raise ConfigError(key, "unknown TaskConfig field")
         converted = dict(values)
-        for key in ("reward_weights", "eta"):
+        for key in ("reward_weights",):
             if key in converted:
                 converted[key] = tuple(converted[key])
         return cls(**converted)

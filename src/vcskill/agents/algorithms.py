@@ -81,44 +81,36 @@ def make_algorithm(config: TrainConfig, observation_space, action_space, logger:
     resets it.
     """
     cls = ALGORITHMS[config.algorithm]
+    learner = config.learner
     kwargs = dict(
-        learning_rate=config.actor_learning_rate,
-        actor_learning_rate=config.actor_learning_rate,
-        critic_learning_rate=config.critic_learning_rate,
-        buffer_size=config.buffer_size,
+        learning_rate=learner.actor_learning_rate,
+        actor_learning_rate=learner.actor_learning_rate,
+        critic_learning_rate=learner.critic_learning_rate,
+        buffer_size=learner.buffer_size,
         learning_starts=0,
-        batch_size=config.batch_size,
-        tau=config.tau,
-        gamma=config.gamma,
+        batch_size=learner.batch_size,
+        tau=learner.tau,
+        gamma=learner.gamma,
         train_freq=1,
-        gradient_steps=config.gradient_steps,
+        gradient_steps=1,
         replay_buffer_class=MixedReplayBuffer,
-        replay_buffer_kwargs=dict(
-            synthetic_size=config.imr_buffer_size,
-            synthetic_ratio=config.imr_ratio if config.mechanism == "imr" else 0.0,
-        ),
-        policy_kwargs=dict(net_arch=list(config.net_arch)),
+        replay_buffer_kwargs=dict(synthetic_ratio=config.imr.ratio if config.mechanism == "imr" else 0.0),
+        policy_kwargs=dict(net_arch=list(learner.net_arch)),
         seed=config.seed,
         device="cpu",
         verbose=0,
     )
-    if config.n_step_returns > 1:
-        from vcskill.agents.nstep import NStepMixedReplayBuffer
-
-        kwargs["replay_buffer_class"] = NStepMixedReplayBuffer
-        kwargs["replay_buffer_kwargs"].update(n_steps=config.n_step_returns, gamma=config.gamma)
     if config.algorithm == "sac":
         kwargs["target_entropy"] = -float(np.prod(action_space.shape))  # SB3's "auto", which reads self.env
     policy = "MlpPolicy"
-    if config.symmetric_actor and config.algorithm != "sac":
+    if learner.symmetric_actor and config.algorithm != "sac":
         from vcskill.agents.symmetry import SymmetricTD3Policy
 
         policy = SymmetricTD3Policy
     model = cls(policy, None, _init_setup_model=False, **kwargs)
     if config.algorithm != "sac":
-        model.bc_weight = float(config.bc_weight)
-        model.bc_mpc_share = float(config.bc_mpc_share)  # the demo buffer is attached by the training loop
-        model.bc_guide_share = float(config.bc_guide_share)
+        model.bc_weight = float(config.cloning.weight)  # the demo buffer is attached by the training loop
+        model.bc_guide_share = float(config.cloning.guide_share)
     model.observation_space = observation_space
     model.action_space = action_space
     model.n_envs = 1

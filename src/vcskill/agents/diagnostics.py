@@ -59,9 +59,10 @@ def recent_states(buffer, count: int = RECENT_STATES) -> np.ndarray:
     return buffer.observations[index, 0]
 
 
-def learner_diagnostics(trainer, record, first_obs: np.ndarray, discounted_returns) -> dict:
-    """The diagnostics row of ``trainer`` after the evaluation of ``record``'s episode."""
-    model, records = trainer.model, trainer.records + [record]
+def learner_diagnostics(trainer, first_obs: np.ndarray, discounted_returns) -> dict:
+    """The diagnostics row of ``trainer`` after the evaluation of its latest episode (``trainer.records[-1]``)."""
+    model, records = trainer.model, trainer.records
+    record = records[-1]
     buffer = model.replay_buffer
     left, replay_mpc = buffer.size(), 0
     for r in reversed(records):  # the replay keeps the most recent transitions

@@ -1,40 +1,27 @@
-"""Model-guided exploration (MGE, paper §III.B and Algorithm 1), with the planner it explores with.
+"""Model-guided exploration (MGE, paper §III.B and Algorithm 1): a guide acts for the first I episodes.
 
-For the first I episodes the executed action is π^MPC(s_t) — a one-step box-constrained iLQG on
-the KLMF local model — plus the learner's Gaussian noise; afterwards the learner's own policy
-acts. R_fitting, KLMF's fitting buffer, is fed with every transition that is stored for the
-learner (never one taken while LPPR acted), KLMF is refitted once R_fitting is full, and
-R_fitting is emptied at the start of each episode.
+For the first I episodes the executed action is the guide's plus the learner's Gaussian noise;
+afterwards the learner's own policy acts. The guide of Algorithm 1 is π^MPC — a one-step
+box-constrained iLQG on the KLMF local model (:class:`MPCGuide`). R_fitting, KLMF's fitting buffer,
+is fed with every transition that is stored for the learner while the guide acts (never one taken
+while LPPR acted), KLMF is refitted once R_fitting is full, and R_fitting is emptied at the start of
+each episode.
 
-The exploration settings below are MGE's choices, not the paper's (docs/planning.md,
-"Exploration settings"); ``settings="paper"`` plans with the bare cost of eq. (10, 11) instead.
+Beyond the paper, a guide can be a sequence (:class:`GuideSequence`): the first guide that handles
+a state acts in it. The full-range preset puts the :class:`UprightGuide` — rotate a peg tilted
+beyond what passive compliance can enter upright — before the MPC; it also labels the states the
+actor visits beyond its threshold with its rotation step (DAgger, Ross et al. 2011).
 """
 
 from __future__ import annotations
 
+from typing import Protocol
+
 import numpy as np
 
-from vcskill.agents.config import MPC_SETTINGS
 from vcskill.agents.exploration import Learner
-from vcskill.models import KalmanLocalModel, SpringPrior
-from vcskill.models.base import LocalModel
-from vcskill.planning import MPCPolicy, TaskCost
+from vcskill.planning.settings import EXPLORATION, PLANNERS, PlannerSettings, guide_model, guide_planner
 from vcskill.task import OBS_DIM, TaskConfig, normalize_action
-
-#: The MPC settings MGE explores with. Tuned on closed-loop trials with seeds 100-104, not on the
-#: evaluation seeds (docs/planning.md).
-EXPLORATION_STIFFNESS_FLOOR = (0.05, 0.25, 0.025)
-"""Least k/k^Lmt per DOF the planner may choose. Under the clamped-spring prior (13) the predicted
-motion does not depend on k, so the cost alone drives k to 0, where the robot cannot move."""
-EXPLORATION_ACTION_WEIGHTS = (0.2, 0.0, 0.2, 0.5, 0.5, 0.5)
-"""Trust-region weights on (Δx_d, Δy_d, Δw_d) around 0 and on k around the last stiffness."""
-EXPLORATION_ENERGY_WEIGHT = 0.1
-"""Weight of the predicted largest possible potential energy (eq. 6) in the cost."""
-EXPLORATION_INITIAL_ACTION = (0.0, 0.0, 0.0, -0.8, -0.5, -0.95)
-"""First warm start and trust-region centre: a soft lateral and rotational, moderate vertical spring."""
-EXPLORATION_ETA = (0.99, 0.5, 0.99)
-"""Clamping probabilities η of the planning prior (13): the peg slides along y inside the hole, so η_y < 1."""
-
 
 UPRIGHT_STIFFNESS = (1000.0, 2000.0, 100.0)
 """(k_x, k_y, k_w) [N/m, N/m, N·m/rad] while a tilted peg is rotated upright, stiff in w: MGE's
@@ -47,7 +34,7 @@ def measured_tilt(obs: np.ndarray, task: TaskConfig) -> float:
 
 
 def upright_action(obs: np.ndarray, task: TaskConfig) -> np.ndarray:
-    """The guide's rotation step for a peg tilted beyond what passive compliance can enter.
+    """The upright guide's rotation step for a peg tilted beyond what passive compliance can enter.
 
     Turns the reference towards the hole's axis (w_d → 0, at most Δw^Lmt per step) with a stiff
     k_w, lifting the reference while the peg presses on something, never moving it sideways. Reads
@@ -61,116 +48,58 @@ def upright_action(obs: np.ndarray, task: TaskConfig) -> np.ndarray:
     return normalize_action(np.concatenate([delta, UPRIGHT_STIFFNESS]), task)
 
 
-def exploration_model(task: TaskConfig, n: int = 5, eta_online: bool = False, eta_optimistic: bool = False
-                      ) -> LocalModel:
-    """KLMF as the exploration planner uses it: η of EXPLORATION_ETA (η0 if eta_online; η̂ ≤ η0 if
-    eta_optimistic), fit on the prior's residual."""
-    eta = np.asarray(EXPLORATION_ETA, dtype=float)
-    return KalmanLocalModel(task, n=n, eta=eta, residual_fit=True, eta_online=eta_online,
-                            eta_optimistic=eta_optimistic)
+class Guide(Protocol):
+    """What acts in MGE's guided episodes. Actions are normalized (6,), before exploration noise."""
+
+    def reset(self) -> None:
+        """A training episode begins."""
+
+    def handles(self, obs: np.ndarray) -> bool:
+        """Whether this guide acts in state ``obs`` (in a sequence, the first that handles it acts)."""
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """The guide's action in ``obs``."""
+
+    def observe(self, s: np.ndarray, a: np.ndarray, s_next: np.ndarray) -> None:
+        """A transition the guide acted in was stored for the learner."""
+
+    def label(self, obs: np.ndarray) -> np.ndarray | None:
+        """The guide's answer in a state the actor visited (a DAgger label), or None."""
 
 
-def exploration_mpc(task: TaskConfig, model: LocalModel | None = None, horizon: int = 1, **options) -> MPCPolicy:
-    """π^MPC as MGE uses it: one-step iLQG on KLMF (n = 5), the prior while R_fitting fills."""
-    floor = np.asarray(EXPLORATION_STIFFNESS_FLOOR, dtype=float)
-    low = np.concatenate([-np.ones(3), 2.0 * floor - 1.0])
-    cost = TaskCost(task, action_weights=EXPLORATION_ACTION_WEIGHTS, energy_weight=EXPLORATION_ENERGY_WEIGHT)
-    options = {"action_low": low, "cost": cost, "initial_action": np.array(EXPLORATION_INITIAL_ACTION)} | options
-    eta = np.asarray(EXPLORATION_ETA, dtype=float)
-    model = model if model is not None else exploration_model(task)
-    return MPCPolicy(model, task, horizon=horizon, prior=SpringPrior(task, eta=eta), **options)
+class MPCGuide:
+    """π^MPC on KLMF (Algorithm 1), built from one settings object (``vcskill.planning.settings``).
 
-
-class ModelGuidedExploration:
-    """π^MPC on KLMF for the first ``episodes`` episodes (I of Algorithm 1), then the learner's actor.
-
-    task: the TaskConfig (cost weights, limits, normalization). episodes: I. model_n: n, the
-    length of R_fitting. horizon: H of the MPC (paper: 1). min_stiffness: the planner's lower
-    bound on k with settings='paper' (physical, (3,); 0 is the full box of eq. 3). settings:
-    'exploration' (``exploration_mpc``: stiffness floor, trust region, eq. 6 energy term) or 'paper'
-    (the bare cost of eq. 10, 11). upright_above_deg: if > 0 (needs TaskConfig.observe_tilt), the
-    guide rotates the peg upright (:func:`upright_action`) whenever its measured tilt exceeds this,
-    before the MPC inserts (0: the MPC alone, the paper's). eta_online, eta_optimistic: the
-    exploration KLMF's η estimated from R_fitting, capped at EXPLORATION_ETA if optimistic
-    (:func:`exploration_model`). ``model`` is the KalmanLocalModel,
-    ``mpc`` the MPCPolicy on it. The model and the planner see observation (8), the first 13 entries.
+    ``eta_mode``: 'constant', 'online' or 'optimistic' (:func:`~vcskill.planning.settings.guide_model`).
+    ``model`` is the KalmanLocalModel, ``mpc`` the MPCPolicy on it; both see observation (8), the
+    first 13 entries.
     """
 
-    name = "mge"
-    mpc_labels = False  # the class default also serves mechanisms pickled before the option
-
-    def __init__(self, task: TaskConfig, episodes: int = 10, model_n: int = 5, horizon: int = 1,
-                 min_stiffness=(0.0, 0.0, 0.0), settings: str = "exploration", eta_online: bool = False,
-                 upright_above_deg: float = 0.0, eta_optimistic: bool = False, mpc_labels: bool = False):
-        if settings not in MPC_SETTINGS:
-            raise ValueError(f"settings: must be one of {MPC_SETTINGS}, got {settings!r}")
-        if upright_above_deg > 0 and not task.observe_tilt:
-            raise ValueError("upright_above_deg: the upright guide reads the measured tilt (TaskConfig.observe_tilt)")
-        self.task = task
-        self.upright_above = np.radians(upright_above_deg) if upright_above_deg > 0 else None
-        self.settings = settings
-        self.episodes = int(episodes)
-        self.mpc_labels = bool(mpc_labels)
-        """The MPC also follows the actor's episodes (R_fitting fed, :meth:`plan` as a label)."""
-        if settings == "exploration":
-            self.model = exploration_model(task, model_n, eta_online, eta_optimistic)
-        else:
-            self.model = KalmanLocalModel(task, n=model_n)
-        self.horizon = int(horizon)
-        self.action_low = -np.ones(6)
-        self.action_low[3:] = 2.0 * np.asarray(min_stiffness, dtype=float) / task.stiffness_limit - 1.0
-        self.mpc = self._planner()
+    def __init__(self, task: TaskConfig, settings: PlannerSettings = EXPLORATION, eta_mode: str = "constant"):
+        self.task, self.settings = task, settings
+        self.model = guide_model(task, settings, eta_mode)
+        self.mpc = guide_planner(task, settings, self.model)
         self.calls = 0
         """Actions planned so far."""
-        self.guiding = False
-        """Whether the MPC acts in the current episode."""
 
-    def _planner(self) -> MPCPolicy:
-        if self.settings == "exploration":
-            return exploration_mpc(self.task, self.model, horizon=self.horizon)
-        return MPCPolicy(self.model, self.task, horizon=self.horizon, action_low=self.action_low)
+    def reset(self) -> None:
+        self.mpc.reset()  # R_fitting ← ∅, the warm start forgotten
 
-    def active(self, episode: int) -> bool:
-        """Whether the MPC chooses the actions of ``episode`` (0-based): episode < I."""
-        return episode < self.episodes
+    def handles(self, obs: np.ndarray) -> bool:
+        return True
 
-    # --- the ExplorationMechanism interface ---------------------------------------------------
-    def on_episode_start(self, episode: int, guide: bool = False) -> None:
-        """R_fitting ← ∅, forget the MPC's warm start; the MPC guides while episode < I, or if
-        ``guide`` (a failed evaluation start run again, ``TrainConfig.mge_guide_failures``)."""
-        self.mpc.reset()
-        self.guiding = self.active(episode) or guide
-
-    def act(self, obs: np.ndarray, learner: Learner) -> tuple[np.ndarray, str]:
-        """a_t = π^MPC(s_t) + noise while guiding (Algorithm 1), else the learner's exploration."""
-        if self.guiding:
-            if self._bridged(obs):
-                return learner.noisy(upright_action(obs, self.task)), "mpc"
-            return learner.noisy(self.plan(obs)), "mpc"
-        return learner.explore(obs), "actor"
-
-    def expert_label(self, obs: np.ndarray) -> np.ndarray | None:
-        """With the upright guide: its rotation step for a state beyond its tilt threshold (DAgger,
-        Ross et al. 2011 — the guide labels the states the actor visits), else None."""
-        return upright_action(obs, self.task) if self._bridged(obs) else None
-
-    def _bridged(self, obs: np.ndarray) -> bool:
-        """The upright guide is on and the measured tilt exceeds its threshold."""
-        return self.upright_above is not None and abs(measured_tilt(obs, self.task)) > self.upright_above
-
-    def on_stored(self, s, a, s_next, learner: Learner) -> int:
-        """R_fitting ← R_fitting ∪ {(s, a, s')}; refit KLMF once R_fitting is full (Algorithm 1).
-        The upright guide's rotation steps are stored for the learner but kept out of R_fitting."""
-        if (self.guiding or self.mpc_labels) and not self._bridged(s):  # a guide rotation would mislead the fit
-            self.mpc.observe(s[:OBS_DIM], a, s_next[:OBS_DIM])
-            if self.model.ready:
-                self.model.refit()
-        return 0
-
-    def plan(self, obs: np.ndarray) -> np.ndarray:
-        """π^MPC(s): normalized action (6,) in [−1, 1], before exploration noise."""
+    def act(self, obs: np.ndarray) -> np.ndarray:
         self.calls += 1
         return self.mpc.act(np.asarray(obs, dtype=float)[:OBS_DIM])
+
+    def observe(self, s, a, s_next) -> None:
+        """R_fitting ← R_fitting ∪ {(s, a, s')}; refit KLMF once R_fitting is full (Algorithm 1)."""
+        self.mpc.observe(s[:OBS_DIM], a, s_next[:OBS_DIM])
+        if self.model.ready:
+            self.model.refit()
+
+    def label(self, obs: np.ndarray) -> None:
+        return None
 
     # --- checkpointing: the MPC holds closures, the model is plain data ---
     def __getstate__(self) -> dict:
@@ -180,4 +109,102 @@ class ModelGuidedExploration:
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
-        self.mpc = self._planner()
+        self.mpc = guide_planner(self.task, self.settings, self.model)
+
+
+class UprightGuide:
+    """Rotate the peg upright (:func:`upright_action`) while its measured tilt exceeds ``above_deg``
+    (needs ``TaskConfig.observe_tilt``). Its steps are kept out of R_fitting: a rotation would mislead the fit."""
+
+    def __init__(self, task: TaskConfig, above_deg: float):
+        if not task.observe_tilt:
+            raise ValueError("the upright guide reads the measured tilt (TaskConfig.observe_tilt)")
+        if not above_deg > 0:
+            raise ValueError(f"above_deg: must be > 0, got {above_deg!r}")
+        self.task = task
+        self.above = np.radians(above_deg)
+
+    def reset(self) -> None:
+        pass
+
+    def handles(self, obs: np.ndarray) -> bool:
+        return abs(measured_tilt(obs, self.task)) > self.above
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return upright_action(obs, self.task)
+
+    def observe(self, s, a, s_next) -> None:
+        pass
+
+    def label(self, obs: np.ndarray) -> np.ndarray | None:
+        return upright_action(obs, self.task) if self.handles(obs) else None
+
+
+class GuideSequence:
+    """Guides in order: in each state the first that handles it acts (the last should handle every state)."""
+
+    def __init__(self, guides: list):
+        if not guides:
+            raise ValueError("guides: at least one")
+        self.guides = list(guides)
+
+    def _acting(self, obs: np.ndarray):
+        return next((g for g in self.guides if g.handles(obs)), self.guides[-1])
+
+    def reset(self) -> None:
+        for guide in self.guides:
+            guide.reset()
+
+    def handles(self, obs: np.ndarray) -> bool:
+        return any(g.handles(obs) for g in self.guides)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return self._acting(obs).act(obs)
+
+    def observe(self, s, a, s_next) -> None:
+        self._acting(s).observe(s, a, s_next)
+
+    def label(self, obs: np.ndarray) -> np.ndarray | None:
+        return next((label for g in self.guides if (label := g.label(obs)) is not None), None)
+
+
+def make_guide(task: TaskConfig, planner: str = "exploration", eta: str = "online",
+               upright_above_deg: float = 0.0) -> Guide:
+    """The guide of a ``GuideConfig``: the MPC of ``planner`` (PLANNERS), after the upright guide if
+    ``upright_above_deg`` > 0."""
+    mpc = MPCGuide(task, PLANNERS[planner], eta)
+    return GuideSequence([UprightGuide(task, upright_above_deg), mpc]) if upright_above_deg > 0 else mpc
+
+
+class ModelGuidedExploration:
+    """The guide acts for the first ``episodes`` episodes (I of Algorithm 1), then the learner's actor."""
+
+    name = "mge"
+
+    def __init__(self, guide: Guide, episodes: int = 10):
+        self.guide = guide
+        self.episodes = int(episodes)
+        self.guiding = False
+        """Whether the guide acts in the current episode."""
+
+    # --- the ExplorationMechanism interface ---------------------------------------------------
+    def on_episode_start(self, episode: int) -> None:
+        """R_fitting ← ∅; the guide acts while episode < I."""
+        self.guide.reset()
+        self.guiding = episode < self.episodes
+
+    def act(self, obs: np.ndarray, learner: Learner) -> tuple[np.ndarray, str]:
+        """a_t = guide(s_t) + noise while guiding (Algorithm 1), else the learner's exploration."""
+        if self.guiding:
+            return learner.noisy(self.guide.act(obs)), "mpc"
+        return learner.explore(obs), "actor"
+
+    def on_stored(self, s, a, s_next, learner: Learner) -> int:
+        """While guiding, the guide learns from the stored transition (MPC: R_fitting, refit)."""
+        if self.guiding:
+            self.guide.observe(s, a, s_next)
+        return 0
+
+    def expert_label(self, obs: np.ndarray) -> np.ndarray | None:
+        """The guide's DAgger label for a state the actor visited (the upright guide's), or None."""
+        return self.guide.label(obs)

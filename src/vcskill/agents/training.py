@@ -3,28 +3,29 @@
 :meth:`Trainer.run_episode` is Algorithm 1's episode, to be read beside the paper. Per episode:
 the exploration mechanism starts its episode (MGE: R_fitting ← ∅); the env resets (after an
 overload in ``on_overload="recover"`` mode its reset performs the LPPR recovery — not a learner
-transition); then per step:
+transition); then per step (:meth:`Trainer._learn`):
 
-1. a_t from the mechanism: π^MPC(s_t) + noise for the first I episodes of an MGE method, else
-   the learner's policy + N(0, σ²) (SAC: its own sample), clipped to [−1, 1];
+1. a_t from the mechanism: the guide's action + noise for the first I episodes of an MGE method,
+   else the learner's policy + N(0, σ²) (SAC: its own sample), clipped to [−1, 1];
 2. execute; if LPPR did not act in this step (``info["lppr_active"]`` False; also not when the
    simulation failed), store (s_t, a_t, r_t, s_{t+1}) in R_DDPG and hand it to the mechanism
    (MGE: R_fitting, refit once full; ImR: imagined rollouts);
-3. one SB3 gradient step (``model.train``) — from the first stored transition on.
+3. one gradient step (``model.train``) — from the first stored transition on.
 
-Beyond the paper (the default preset; ``--preset paper`` turns each off, docs/agents.md): the
-MPC's stored transitions are demonstrations for a behaviour-cloning term in the actor loss
+After the episode the callbacks run (``vcskill.agents.callbacks``): the periodic evaluation with
+its diagnostics, the actor freeze, the best policy. Beyond the paper (the default preset; docs/agents.md):
+the guide's stored transitions are demonstrations for a behaviour-cloning term in the actor loss
 (``vcskill.agents.cloning``), and so are the stored actor steps of every successful episode
-(self-imitation); the actor is mirror-symmetric (``vcskill.agents.symmetry``) and explores with
-σ = actor_noise_scale · noise_sigma.
+(self-imitation) and the upright guide's labels of the actor's states (DAgger); the actor is
+mirror-symmetric (``vcskill.agents.symmetry``) and explores with σ = actor_noise_scale · noise_sigma.
 
 Why our own loop instead of SB3's ``learn`` with ``_sample_action``/``_store_transition``
 overrides: ``learn`` runs through a VecEnv that resets inside ``step`` (the LPPR recovery would
 hide in the step that overloaded), its callbacks can only stop a run *before* the last
 transition is stored, and a checkpoint taken inside it cannot capture the env between episodes.
 Here episodes are explicit (``vcskill.rollout.rollout``), which makes Algorithm 1's episode logic
-literal and resume exact. The SB3 pieces — networks, ``train``, replay buffer, save/load,
-logger — are used unchanged.
+literal and resume exact. The SB3 pieces — networks, replay buffer, save/load, logger — are used
+unchanged.
 """
 
 from __future__ import annotations
@@ -41,13 +42,12 @@ import torch as th
 
 from vcskill.agents import checkpoint as ckpt
 from vcskill.agents.algorithms import load_algorithm, make_algorithm, policy_actions
+from vcskill.agents.callbacks import ActorFreeze, BestPolicy, EpisodeCallback, PeriodicEvaluation
 from vcskill.agents.cloning import DemoBuffer
 from vcskill.agents.config import TrainConfig
-from vcskill.agents.diagnostics import DIAGNOSTICS_FILE, Diagnostics, learner_diagnostics
-from vcskill.agents.evaluation import evaluate_starts
 from vcskill.agents.exploration import ActorExploration, ExplorationMechanism
 from vcskill.agents.imr import ImaginationExploration, ImaginationRollouts
-from vcskill.agents.mge import ModelGuidedExploration, exploration_model
+from vcskill.agents.mge import ModelGuidedExploration, make_guide
 from vcskill.agents.policy import POLICY_FILE
 from vcskill.agents.runlog import (
     EpisodeRecord,
@@ -57,11 +57,11 @@ from vcskill.agents.runlog import (
     rolling_success,
     write_csv,
 )
-from vcskill.env import LPPREventLog, PegInHoleEnv
+from vcskill.env import LPPREventLog
 from vcskill.errors import UsageError
 from vcskill.files import atomic_write_text, atomic_write_with
 from vcskill.registration import make_env
-from vcskill.rollout import Start, Step, evaluation_starts, rollout
+from vcskill.rollout import Step, rollout
 
 LOG_FILE = "episodes.csv"
 CURVE_FILE = "learning_curve.png"
@@ -69,6 +69,8 @@ SUMMARY_FILE = "summary.json"
 FINAL_POLICY_FILE = "final_policy.zip"
 LPPR_FILE = "lppr_events.json"
 TENSORBOARD_DIR = "tensorboard"
+DEMO_BUFFER_SIZE = 20000
+"""Capacity of the FIFO demo buffer: more than the 11 000 steps of a 110-episode run."""
 
 
 class RunDirError(UsageError):
@@ -111,7 +113,7 @@ class EpisodeStats:
     """The bookkeeping of one training episode (what the per-episode CSV row reports)."""
 
     acted: Counter = field(default_factory=Counter)
-    """Steps by who chose the action: 'mpc' or 'actor'."""
+    """Steps by who chose the action: 'mpc' (the guide) or 'actor'."""
     stored: int = 0
     skipped: int = 0
     synthetic: int = 0
@@ -125,7 +127,7 @@ class _Behaviour:
     def __init__(self, mechanism: ExplorationMechanism, learner: Trainer, stats: EpisodeStats):
         self.mechanism, self.learner, self.stats = mechanism, learner, stats
         self.source = ""
-        """Who chose the latest action: 'mpc' or 'actor'."""
+        """Who chose the latest action: 'mpc' (the guide) or 'actor'."""
 
     def reset(self) -> None:
         pass
@@ -136,21 +138,56 @@ class _Behaviour:
         return action.astype(np.float32)
 
 
+class DemoCollector:
+    """What counts as a demonstration for the cloning term: a stored step the guide acted in; the
+    guide's DAgger label of a stored actor state; with self-imitation, the stored actor steps of a
+    successful episode (added when it ends)."""
+
+    def __init__(self, demos: DemoBuffer, exploration: ExplorationMechanism, self_imitation: bool):
+        self.demos, self.exploration, self.self_imitation = demos, exploration, self_imitation
+        self.own_steps: list = []
+
+    def on_stored(self, step: Step, source: str) -> None:
+        if source == "mpc":
+            self.demos.add(step.obs, step.action, "mpc")
+            return
+        if self.self_imitation:
+            self.own_steps.append((step.obs, step.action))
+        label = self.exploration.expert_label(step.obs)
+        if label is not None:
+            self.demos.add(step.obs, label, "guide")  # the guide's answer to where the actor went
+
+    def on_episode_end(self, success: bool) -> None:
+        if success:  # self-imitation: the actor's own success joins the demonstrations
+            for s, a in self.own_steps:
+                self.demos.add(s, a, "self")
+        self.own_steps = []
+
+
 def make_exploration(config: TrainConfig, rng: np.random.Generator) -> ExplorationMechanism:
     """The exploration mechanism of ``config.method``: plain actor, MGE or ImR."""
     if config.mechanism == "mge":
-        return ModelGuidedExploration(config.task, episodes=config.mge_episodes, model_n=config.model_n,
-                                      horizon=config.mpc_horizon, min_stiffness=config.mpc_min_stiffness,
-                                      settings=config.mpc_settings, eta_online=config.model_eta_online,
-                                      upright_above_deg=config.mge_upright_above_deg,
-                                      eta_optimistic=config.model_eta_optimistic, mpc_labels=config.mge_mpc_labels)
+        guide = make_guide(config.task, config.guide.planner, config.guide.eta, config.guide.upright_above_deg)
+        return ModelGuidedExploration(guide, episodes=config.guide.episodes)
     if config.mechanism == "imr":
-        return ImaginationExploration(ImaginationRollouts(
-            config.task, length=config.imr_rollout_length, rollouts_per_step=config.imr_rollouts_per_step,
-            start_window=config.imr_start_window, model_n=config.model_n, rng=rng,
-            model=exploration_model(config.task, config.model_n) if config.imr_model == "exploration" else None,
-        ))
+        return ImaginationExploration(ImaginationRollouts(config.task, length=config.imr.rollout_length, rng=rng))
     return ActorExploration()
+
+
+def make_callbacks(config: TrainConfig, out_dir: Path, next_episode: int = 0, best: dict | None = None
+                   ) -> list[EpisodeCallback]:
+    """The callbacks of ``config.run``, in the order they run (a resumed run: from ``next_episode``)."""
+    if not config.run.eval_every:
+        return []
+    run = config.run
+    evaluation = PeriodicEvaluation(run.eval_every, config.task, config.learner.gamma, out_dir)
+    evaluation.diagnostics.keep_until(next_episode)  # a resumed run drops rows past its checkpoint
+    callbacks: list[EpisodeCallback] = [evaluation]
+    if run.freeze_actor:
+        callbacks.append(ActorFreeze())
+    if run.keep_best_policy:
+        callbacks.append(BestPolicy(best))
+    return callbacks
 
 
 class Trainer:
@@ -159,8 +196,8 @@ class Trainer:
     Build with :meth:`fresh` or :meth:`from_checkpoint`; :meth:`run` trains to
     ``config.episodes``. Attributes: ``env`` (PegInHoleEnv inside an LPPREventLog), ``model``
     (the SB3 learner, its ``replay_buffer`` a MixedReplayBuffer), ``exploration`` (the
-    mechanism: ActorExploration, ModelGuidedExploration or ImaginationExploration), ``records``.
-    The trainer is the mechanisms' :class:`~vcskill.agents.exploration.Learner`.
+    mechanism: ActorExploration, ModelGuidedExploration or ImaginationExploration), ``callbacks``,
+    ``records``. The trainer is the mechanisms' :class:`~vcskill.agents.exploration.Learner`.
     """
 
     def __init__(self, config: TrainConfig, out_dir: Path, model, state: dict):
@@ -175,17 +212,13 @@ class Trainer:
         self.total_steps: int = state["total_steps"]
         self.wall_time_s: float = state.get("wall_time_s", 0.0)
         self.eval_time_s: float = state.get("eval_time_s", 0.0)
-        self._eval_env: PegInHoleEnv | None = None
-        self._eval_starts = evaluation_starts(config.task, config.eval_starts)
         self.model.vcskill_config = config.to_dict()
-        self.guide_starts: list[Start] = state.get("guide_starts", [])
-        """Failed evaluation starts waiting to be run as guided episodes (mge_guide_failures)."""
-        self.best: dict | None = state.get("best")
-        """The best periodic evaluation so far: episode, eval_success and the policy's weights."""
+        self.callbacks = make_callbacks(config, out_dir, self.next_episode, state.get("best"))
         self.demos: DemoBuffer | None = state.get("demos")
         """Demonstrations for the actor's cloning term (None without it); the learner samples them."""
         self.model.demo_buffer = self.demos
-        self.diagnostics = Diagnostics(out_dir / DIAGNOSTICS_FILE)
+        self.demo_collector = (DemoCollector(self.demos, self.exploration, config.cloning.self_imitation)
+                               if self.demos is not None else None)
 
     # --- construction ---------------------------------------------------------------------
     @classmethod
@@ -193,12 +226,12 @@ class Trainer:
         th.set_num_threads(1)
         env = LPPREventLog(make_env(config.robot or None, task=config.task, on_overload=config.on_overload))
         model = make_algorithm(config, env.observation_space, env.action_space,
-                               _make_logger(out_dir, config.tensorboard))  # seeds numpy, random, torch
+                               _make_logger(out_dir, config.run.tensorboard))  # seeds numpy, random, torch
         seeds = np.random.SeedSequence(config.seed).spawn(3)  # children 0 and 1 as with spawn(2)
         state = dict(env=env, exploration=make_exploration(config, np.random.default_rng(seeds[1])),
                      noise_rng=np.random.default_rng(seeds[0]), records=[], next_episode=0, total_steps=0)
         if config.uses_cloning:
-            state["demos"] = DemoBuffer(config.demo_buffer_size, env.observation_space.shape[0],
+            state["demos"] = DemoBuffer(DEMO_BUFFER_SIZE, env.observation_space.shape[0],
                                         env.action_space.shape[0], np.random.default_rng(seeds[2]))
         return cls(config, out_dir, model, state)
 
@@ -208,7 +241,7 @@ class Trainer:
         folder = ckpt.latest_checkpoint(out_dir)
         if folder is None:
             raise RunDirError(f"{out_dir} has no complete checkpoint to resume from")
-        model = load_algorithm(folder / "model.zip", config.algorithm, _make_logger(out_dir, config.tensorboard))
+        model = load_algorithm(folder / "model.zip", config.algorithm, _make_logger(out_dir, config.run.tensorboard))
         model.load_replay_buffer(folder / "replay_buffer.pkl")
         state = ckpt.load_state(folder)
         saved = TrainConfig.from_dict(state["config"])
@@ -221,7 +254,7 @@ class Trainer:
     # --- the Learner the mechanisms act through ---------------------------------------------
     def noisy(self, action: np.ndarray, rng: np.random.Generator | None = None, sigma: float | None = None
               ) -> np.ndarray:
-        sigma = self.config.noise_sigma if sigma is None else sigma
+        sigma = self.config.learner.noise_sigma if sigma is None else sigma
         if sigma > 0:
             action = action + (rng or self.noise_rng).normal(0.0, sigma, size=action.shape)
         return np.clip(action, -1.0, 1.0)
@@ -231,7 +264,8 @@ class Trainer:
         action = policy_actions(self.model, np.asarray(obs, dtype=np.float32)[None], deterministic=False)[0]
         if self.config.algorithm == "sac":
             return action
-        return self.noisy(action, rng, self.config.actor_noise_scale * self.config.noise_sigma)
+        learner = self.config.learner
+        return self.noisy(action, rng, learner.actor_noise_scale * learner.noise_sigma)
 
     def store_synthetic(self, obs, next_obs, action, reward, done) -> None:
         self.model.replay_buffer.add_synthetic(obs, next_obs, action, reward, done)
@@ -242,113 +276,56 @@ class Trainer:
 
     # --- one episode of Algorithm 1 -----------------------------------------------------------
     def run_episode(self) -> EpisodeRecord:
-        config, model = self.config, self.model
-        buffer = model.replay_buffer
+        """One training episode (act → step → store → update per step), then the callbacks."""
         episode = self.next_episode
-        # a failed evaluation start waits while an LPPR recovery is due (the reset performs it)
-        recovering = getattr(self.env.unwrapped, "recovery_pending", False)
-        start = self.guide_starts.pop(0) if self.guide_starts and not recovering else None
-        if start is None:
-            self.exploration.on_episode_start(episode)  # MGE: R_fitting ← ∅
-        else:
-            self.exploration.on_episode_start(episode, guide=True)  # a failed evaluation start, guided
-        if config.mechanism == "mge" and episode == config.mge_episodes and config.mge_warmup_steps:
-            # the actor takes over: warm start it on the MPC's experience first
-            model.train(gradient_steps=config.mge_warmup_steps, batch_size=config.batch_size)
+        self.exploration.on_episode_start(episode)  # MGE: R_fitting ← ∅
         stats = EpisodeStats()
         behaviour = _Behaviour(self.exploration, self, stats)
-        own_steps = []  # the actor's stored (s, a) of this episode: demonstrations if it succeeds
-
-        def learn(step: Step) -> None:
-            info = step.info
-            stats.overloads += int(info["overload"])
-            if info["lppr_active"] or info["sim_error"]:
-                # u = [a, ε] was not the learner's action (eq. 20): no R_DDPG, no R_fitting
-                stats.skipped += 1
-                stats.lppr_events += int(info["lppr_active"])
-                if buffer.size():  # the stored sequence breaks here (n-step returns stop at it)
-                    buffer.timeouts[(buffer.pos - 1) % buffer.buffer_size] = True
-            else:
-                # an episode end without termination is a time-out (one-step targets: no change)
-                buffer.add(step.obs[None], step.next_obs[None], step.action[None],
-                           np.array([step.reward], dtype=np.float32), np.array([step.terminated]),
-                           [{"TimeLimit.truncated": step.truncated and not step.terminated}])  # R_DDPG ∪ (s, a, r, s')
-                stats.stored += 1
-                if self.demos is not None and behaviour.source == "mpc":
-                    self.demos.add(step.obs, step.action, "mpc")  # a stored MPC step is a demonstration
-                elif self.demos is not None:
-                    if config.bc_self_imitation:
-                        own_steps.append((step.obs, step.action))
-                    label = self.exploration.expert_label(step.obs) if config.mge_guide_labels else None
-                    if label is not None:
-                        self.demos.add(step.obs, label, "guide")  # the guide's answer to where the actor went
-                    elif config.mge_mpc_labels:
-                        self.demos.add(step.obs, self.exploration.plan(step.obs), "mpc")  # the MPC's answer
-                stats.synthetic += self.exploration.on_stored(step.obs, step.action, step.next_obs, self)
-            if buffer.size() >= config.train_starts:
-                model.train(gradient_steps=config.gradient_steps, batch_size=config.batch_size)  # critic, actor
-            model.num_timesteps += 1
-            self.total_steps += 1
-
-        outcome = rollout(self.env, behaviour, start, seed=config.seed if episode == 0 else None, on_step=learn)
+        outcome = rollout(self.env, behaviour, None, seed=self.config.seed if episode == 0 else None,
+                          on_step=lambda step: self._learn(step, behaviour.source, stats))
         stats.lppr_events += int("lppr_event" in outcome.reset_info)  # the recovery at this reset
-        model._episode_num += 1
-        if outcome.success:
-            for s, a in own_steps:  # self-imitation: the actor's own success joins the demonstrations
-                self.demos.add(s, a, "self")
+        if self.demo_collector is not None:
+            self.demo_collector.on_episode_end(outcome.success)
         record = EpisodeRecord(
             episode=episode + 1, episode_return=outcome.episode_return, length=outcome.steps,
             success=outcome.success, overloads=stats.overloads, lppr_events=stats.lppr_events,
             action_source="mpc" if stats.acted["mpc"] else "actor", mpc_steps=stats.acted["mpc"],
-            actor_steps=stats.acted["actor"],
-            stored=stats.stored, skipped=stats.skipped, synthetic=stats.synthetic, start=outcome.start_kind,
+            actor_steps=stats.acted["actor"], stored=stats.stored, skipped=stats.skipped,
+            synthetic=stats.synthetic, start=outcome.start_kind,
             out_of_workspace=bool(outcome.final_info["out_of_workspace"]), total_steps=self.total_steps,
         )
-        if config.eval_every and (episode + 1) % config.eval_every == 0:
-            started = time.perf_counter()
-            outcomes, first_obs, discounted = self.evaluate()
-            self.eval_time_s += time.perf_counter() - started
-            record.eval_success = sum(o.success for o in outcomes) / len(outcomes)
-            record.eval_return = float(np.mean([o.episode_return for o in outcomes]))
-            row = learner_diagnostics(self, record, np.array(first_obs), discounted)
-            self.diagnostics.write(row, self.model.logger)
-            consolidated = model.actor_learning_rate != config.actor_learning_rate  # cut once already
-            if config.consolidate_lr_factor < 1 and not consolidated and self._learned(record):
-                model.actor_learning_rate *= config.consolidate_lr_factor  # learned: move the actor slower
-            if config.mge_guide_failures and episode + 1 >= config.mge_episodes:
-                failed = [start for start, o in zip(self._eval_starts, outcomes, strict=True) if not o.success]
-                self.guide_starts = failed[:config.mge_guide_failures]  # demonstrated where the actor fails
-            if config.keep_best_policy and (self.best is None or record.eval_success >= self.best["eval_success"]):
-                # selected on the training-range starts (never on Table II's); the latest among ties
-                weights = {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
-                self.best = {"episode": record.episode, "eval_success": record.eval_success, "weights": weights}
         self.next_episode += 1
         self.records.append(record)
+        for callback in self.callbacks:  # evaluation and diagnostics, the freeze, the best policy
+            callback.on_episode_end(self, record)
         self._log(record)
         return record
 
-    def _learned(self, record: EpisodeRecord) -> bool:
-        """The last consolidate_after periodic evaluations (this one included) all reached the threshold."""
-        evals = [r.eval_success for r in self.records if r.eval_success is not None] + [record.eval_success]
-        recent = evals[-self.config.consolidate_after:]
-        return len(recent) == self.config.consolidate_after and min(recent) >= self.config.consolidate_threshold
+    def _learn(self, step: Step, source: str, stats: EpisodeStats) -> None:
+        """Algorithm 1 after executing a_t: store the transition unless LPPR acted, then one update."""
+        stats.overloads += int(step.info["overload"])
+        if step.info["lppr_active"] or step.info["sim_error"]:
+            # u = [a, ε] was not the learner's action (eq. 20): no R_DDPG, no R_fitting
+            stats.skipped += 1
+            stats.lppr_events += int(step.info["lppr_active"])
+        else:
+            # an episode end without termination is a time-out: SB3 bootstraps through it
+            self.model.replay_buffer.add(
+                step.obs[None], step.next_obs[None], step.action[None], np.array([step.reward], dtype=np.float32),
+                np.array([step.terminated]), [{"TimeLimit.truncated": step.truncated and not step.terminated}])
+            stats.stored += 1
+            if self.demo_collector is not None:
+                self.demo_collector.on_stored(step, source)
+            stats.synthetic += self.exploration.on_stored(step.obs, step.action, step.next_obs, self)
+        if self.model.replay_buffer.size():
+            self.model.train(gradient_steps=1, batch_size=self.config.learner.batch_size)  # critic, actor
+        self.total_steps += 1
 
-    def evaluate(self):
-        """Deterministic episodes on the fixed starts (own env: training is not disturbed):
-        (outcomes, first observations, discounted returns), the last two for the Q diagnostics."""
-        if self._eval_env is None:
-            self._eval_env = PegInHoleEnv(self.config.task, on_overload="recover")
-        gamma = self.config.gamma
-        first_obs, returns = [], []
-
-        def add(step: Step) -> None:  # per episode: its first observation and discounted return
-            if step.t == 0:
-                first_obs.append(step.obs)
-                returns.append(0)
-            returns[-1] += gamma ** step.t * step.reward
-
-        outcomes = evaluate_starts(self.deterministic_policy, self._eval_env, self._eval_starts, on_step=add)
-        return outcomes, first_obs, returns
+    @property
+    def best(self) -> dict | None:
+        """The best periodic evaluation so far (episode, eval_success, the policy's weights), or None."""
+        keeper = next((c for c in self.callbacks if isinstance(c, BestPolicy)), None)
+        return keeper.best if keeper is not None else None
 
     def _log(self, record: EpisodeRecord) -> None:
         logger = self.model.logger
@@ -366,10 +343,10 @@ class Trainer:
 
     # --- persistence ------------------------------------------------------------------------
     def state(self) -> dict:
-        return dict(version=2, config=self.config.to_dict(), env=self.env, exploration=self.exploration,
+        return dict(version=3, config=self.config.to_dict(), env=self.env, exploration=self.exploration,
                     noise_rng=self.noise_rng, records=self.records,
                     next_episode=self.next_episode, total_steps=self.total_steps, wall_time_s=self.wall_time_s,
-                    eval_time_s=self.eval_time_s, demos=self.demos, best=self.best, guide_starts=self.guide_starts)
+                    eval_time_s=self.eval_time_s, demos=self.demos, best=self.best)
 
     def checkpoint(self) -> Path:
         return ckpt.save_checkpoint(self.out_dir, self.next_episode, self.model, self.state())
@@ -387,7 +364,6 @@ class Trainer:
 
         config = self.config
         write_csv(self.out_dir / LOG_FILE, self.records)  # a resumed run drops rows past its checkpoint
-        self.diagnostics.keep_until(self.next_episode)
         bar = tqdm(total=config.episodes, initial=self.next_episode, desc=config.method, unit="ep",
                    disable=not progress, dynamic_ncols=True)
         completed = True
@@ -399,7 +375,7 @@ class Trainer:
                 record = self.run_episode()
                 self.wall_time_s = segment_start + time.perf_counter() - started
                 write_csv(self.out_dir / LOG_FILE, self.records)
-                if self.next_episode % config.checkpoint_every == 0 or self.next_episode == config.episodes:
+                if self.next_episode % config.run.checkpoint_every == 0 or self.next_episode == config.episodes:
                     self.checkpoint()
                 bar.update(1)
                 bar.set_postfix(OrderedDict(
@@ -434,7 +410,7 @@ class Trainer:
         if plot:
             result.curve_path = self.out_dir / CURVE_FILE
             plot_learning_curve(result.curve_path, self.records, f"{config.method}, seed {config.seed}",
-                                mge_episodes=config.mge_episodes if config.mechanism == "mge" else 0)
+                                mge_episodes=config.guide.episodes if config.mechanism == "mge" else 0)
         events = [dict(e) for e in self.env.events]  # a remote robot keeps its own
         atomic_write_text(self.out_dir / LPPR_FILE, json.dumps(events))
         summary = {

@@ -17,12 +17,13 @@ from __future__ import annotations
 import argparse
 import sys
 
-from vcskill.agents.config import METHODS
+from vcskill.agents.config import METHODS, PRESET_HELP
 from vcskill.errors import UsageError
 
-#: TrainConfig fields settable from the command line: flag dest -> field
-_OVERRIDES = {"method": "method", "episodes": "episodes", "seed": "seed", "eval_every": "eval_every",
-              "checkpoint_every": "checkpoint_every", "mge_episodes": "mge_episodes", "robot": "robot"}
+#: TrainConfig fields settable from the command line: flag dest -> (group or "", field)
+_OVERRIDES = {"method": ("", "method"), "episodes": ("", "episodes"), "seed": ("", "seed"),
+              "eval_every": ("run", "eval_every"), "checkpoint_every": ("run", "checkpoint_every"),
+              "mge_episodes": ("guide", "episodes"), "robot": ("", "robot")}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -32,18 +33,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", metavar="DIR", help="new (or empty) folder for the run")
     parser.add_argument("--config", metavar="FILE.toml", help="TrainConfig fields; a [task] table for the task")
     parser.add_argument("--resume", metavar="DIR", help="continue the run in DIR (--episodes may extend it)")
-    parser.add_argument("--eval-every", type=int, metavar="N", help="deterministic evaluation every N episodes (0 off)")
+    parser.add_argument("--eval-every", type=int, metavar="N",
+                        help="deterministic evaluation every N episodes (default 5; the actor freeze and the "
+                             "best-policy delivery act on it, so 0 needs both off in a --config [run] table)")
     parser.add_argument("--checkpoint-every", type=int, metavar="K", help="checkpoint every K episodes (default 10)")
     parser.add_argument("--mge-episodes", type=int, metavar="I", help="episodes driven by the MPC (MGE; default 10)")
     parser.add_argument("--robot", metavar="tcp://HOST:PORT",
                         help="train on a robot behind the socket bridge (e.g. `vcskill serve-sim`), not in-process")
     parser.add_argument("--token", help="the robot's access token (default: $VCSKILL_ROBOT_TOKEN; never saved)")
-    parser.add_argument("--preset", choices=["default", "paper", "full-range"],
-                        help="'default': the measured recipe (BC on the MPC's data + self-imitation, symmetric "
-                             "actor, actor noise 0.1, actor frozen once learned, MGE's model estimating η "
-                             "online; docs/agents.md); 'paper': the paper's literal Algorithm 1; 'full-range': "
-                             "the default trained on tilts of ±9° with the measured tilt as an extra input and a "
-                             "guide that rotates the peg upright (its planner's online η capped at the constant)")
+    parser.add_argument("--preset", choices=list(PRESET_HELP), metavar="NAME",
+                        help="the recipe the run starts from (default: 'default'); --config fields go over it. "
+                             + "; ".join(f"'{name}': {text}" for name, text in PRESET_HELP.items())
+                             + ". Every departure and its measurement: docs/agents.md")
     parser.add_argument("--no-tensorboard", action="store_true", help="do not write TensorBoard events")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -79,14 +80,17 @@ def run(args: argparse.Namespace) -> int:
 def _config_from(args):
     from vcskill.agents.config import TrainConfig, load_config
 
-    overrides = {field: getattr(args, dest) for dest, field in _OVERRIDES.items() if getattr(args, dest) is not None}
+    changes: dict = {}
+    for dest, (group, name) in _OVERRIDES.items():
+        if getattr(args, dest) is not None:
+            (changes.setdefault(group, {}) if group else changes)[name] = getattr(args, dest)
     if args.no_tensorboard:
-        overrides["tensorboard"] = False
+        changes.setdefault("run", {})["tensorboard"] = False
     if args.config:
-        return load_config(args.config, preset=args.preset, **overrides)
-    if "method" not in overrides:
+        return load_config(args.config, preset=args.preset, changes=changes)
+    if "method" not in changes:
         raise UsageError("--method is required (or a --config file that sets method)")
-    return TrainConfig.from_preset(args.preset or "default", **overrides)
+    return TrainConfig.from_preset(args.preset or "default", changes)
 
 
 def _guard(job, run_dir):
@@ -99,6 +103,8 @@ def _guard(job, run_dir):
 
 
 def _report(result) -> None:
+    from vcskill.agents.callbacks import EVAL_STARTS
+
     config, out = result.config, result.out_dir
     records = result.records
     steps = records[-1].total_steps if records else 0
@@ -107,12 +113,12 @@ def _report(result) -> None:
           f"{sum(r.success for r in records)} successes, {sum(r.overloads for r in records)} overloads; "
           f"90 % rolling success (window 10) {'at episode ' + str(rolling) if rolling else 'not reached'}; "
           f"{result.wall_time_s:.0f} s")
-    if result.episodes_to_90_eval is not None or config.eval_every:
+    if result.episodes_to_90_eval is not None or config.run.eval_every:
         ev = result.episodes_to_90_eval
         evaluated = [r for r in records if r.eval_success is not None]
         last = (f"; last: {evaluated[-1].eval_success:.0%} after episode {evaluated[-1].episode}, "
                 f"best: {max(r.eval_success for r in evaluated):.0%}") if evaluated else ""
-        print(f"  deterministic evaluation ({config.eval_starts} fixed starts): 90 % "
+        print(f"  deterministic evaluation ({EVAL_STARTS} fixed starts): 90 % "
               f"{'at episode ' + str(ev) if ev else 'not reached'}{last}")
     if result.policy_path:
         best = result.extra.get("policy_episode")
@@ -122,7 +128,7 @@ def _report(result) -> None:
     print(f"  log:             {result.log_path}")
     if result.curve_path:
         print(f"  learning curve:  {result.curve_path}")
-    if config.tensorboard:
+    if config.run.tensorboard:
         print(f"  tensorboard:     tensorboard --logdir {out / 'tensorboard'}")
     if result.policy_path:
         print(f"  evaluate:        vcskill evaluate {out} --angles 0:9 --trials 10")

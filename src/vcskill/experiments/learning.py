@@ -27,10 +27,9 @@ METHOD_LABELS = {
     "mge-sac": "SAC-MGE",
     "imr-td3": "TD3-ImR",
     "imr-sac": "SAC-ImR",
-    "mge-warm": "DDPG-MGE + warm start",
-    "imr-x": "DDPG-ImR, MGE's KLMF",
     "mge-no-eta": "DDPG-MGE − η online",
-    "mge-paper": "DDPG-MGE, paper preset",
+    "mge-paper": "DDPG-MGE, paper preset (literal Algorithm 1)",
+    "mge-paper-learner": "DDPG-MGE, the paper's learner with our planner",
     "ddpg-paper": "DDPG, paper preset",
     "imr-paper": "DDPG-ImR, paper preset",
     "td3-paper": "TD3, paper preset",
@@ -44,29 +43,39 @@ METHOD_LABELS = {
     "mge-9": "DDPG-MGE trained on ±9°",
     "mge-axis": "DDPG-MGE, reference starts on the axis",
 }
-#: Sweep names that are a method plus TrainConfig overrides (not in the paper: our variants).
-VARIANTS = {"mge-warm": ("mge", {"mge_warmup_steps": 3000}), "imr-x": ("imr", {"imr_model": "exploration"}),
-            "mge-no-eta": ("mge", {"model_eta_online": False}),
+#: Sweep names that are a method plus TrainConfig changes (nested as in TOML) over the default
+#: recipe; presets come from ``vcskill.agents.config.PRESETS``, the one place they are defined.
+VARIANTS = {"mge-no-eta": ("mge", {"guide": {"eta": "constant"}}),
             **{f"{m}-paper": (m, PRESETS["paper"]) for m in ("mge", "ddpg", "imr", "td3", "sac")},
+            "mge-paper-learner": ("mge", PRESETS["paper-learner"]),
             # the default recipe with one of its departures from the paper turned off (docs/results.md)
-            "mge-no-bc": ("mge", {"bc_weight": 0.0}), "mge-no-si": ("mge", {"bc_self_imitation": False}),
-            "mge-no-sym": ("mge", {"symmetric_actor": False}), "mge-noise-0.2": ("mge", {"actor_noise_scale": 1.0}),
-            "mge-no-freeze": ("mge", {"consolidate_lr_factor": 1.0}),
+            "mge-no-bc": ("mge", {"cloning": {"weight": 0.0}}),
+            "mge-no-si": ("mge", {"cloning": {"self_imitation": False}}),
+            "mge-no-sym": ("mge", {"learner": {"symmetric_actor": False}}),
+            "mge-noise-0.2": ("mge", {"learner": {"actor_noise_scale": 1.0}}),
+            "mge-no-freeze": ("mge", {"run": {"freeze_actor": False}}),
             # past the training range (issue 12; docs/results.md)
             "mge-full": ("mge", PRESETS["full-range"]), "mge-9": ("mge", {"task": {"train_angle_range_deg": 9.0}}),
             "mge-axis": ("mge", {"task": {"start_reference": "axis"}})}
 
 
+def job_config(params: dict):
+    """The TrainConfig of a sweep job: its variant over the default recipe, its overrides, no TensorBoard."""
+    from vcskill.agents.config import TrainConfig, merge_changes
+
+    method, variant = VARIANTS.get(params["method"], (params["method"], {}))
+    changes = merge_changes(merge_changes(variant, params.get("overrides", {})),
+                     {"method": method, "seed": params["seed"], "episodes": params["episodes"],
+                      "run": {"tensorboard": False, "eval_every": params.get("eval_every", 5)}})
+    return TrainConfig.from_preset("default", changes)
+
+
 def _trainer(params: dict, run_dir: Path):
     from vcskill.agents import checkpoint as ckpt
-    from vcskill.agents.config import TrainConfig
     from vcskill.agents.training import Trainer, read_run_config
     from vcskill.files import atomic_write_text
 
-    method, variant_overrides = VARIANTS.get(params["method"], (params["method"], {}))
-    config = TrainConfig.from_dict({"tensorboard": False, **variant_overrides, **params.get("overrides", {}),
-                                    "method": method, "seed": params["seed"],
-                                    "episodes": params["episodes"], "eval_every": params.get("eval_every", 5)})
+    config = job_config(params)
     if run_dir.exists():
         saved, done = None, None
         latest = ckpt.latest_checkpoint(run_dir)

@@ -71,7 +71,7 @@ def collect_training_run(method: str, seed: int, episodes: int = 110, cache: Pat
 
     ``Episode.controller`` is ``"<method>:mpc"`` for MGE's MPC-guided episodes, else
     ``"<method>:actor"``. Trains with ``vcskill.agents.training.train`` (torch threads 1, no
-    TensorBoard, no plots) unless ``cache`` holds the run. ``overrides``: TrainConfig fields.
+    TensorBoard, no plots) unless ``cache`` holds the run. ``overrides``: TrainConfig fields, nested as in TOML.
     (``task`` may be a TaskConfig). ``on_episode(record)``: called with each EpisodeRecord while
     training (not when the run comes from the cache).
     """
@@ -84,14 +84,16 @@ def collect_training_run(method: str, seed: int, episodes: int = 110, cache: Pat
                                   [str(s) for s in data["sources"]])
     import torch
 
-    from vcskill.agents.config import PRESETS, TrainConfig
+    from vcskill.agents.config import TrainConfig, merge_changes
     from vcskill.agents.training import train
 
     torch.set_num_threads(1)
-    fields = {key: value for key, value in overrides.items() if not isinstance(value, TaskConfig)}
-    # the paper's Table I data came from its own training runs: the paper preset's learner
-    config = TrainConfig.from_dict({"tensorboard": False, "checkpoint_every": episodes + 1, **PRESETS["paper"],
-                                    **fields, "method": method, "seed": seed, "episodes": episodes})
+    changes = {key: value for key, value in overrides.items() if not isinstance(value, TaskConfig)}
+    # the paper's Table I data came from its own training runs: the paper's learner (with our
+    # exploration planner, as when Table I was measured: the bare planner barely moves the peg)
+    config = TrainConfig.from_preset("paper-learner", merge_changes(
+        {"run": {"tensorboard": False, "checkpoint_every": episodes + 1}},
+        merge_changes(changes, {"method": method, "seed": seed, "episodes": episodes})))
     if isinstance(overrides.get("task"), TaskConfig):
         config = config.replace(task=overrides["task"])
     chunks: list[dict] = []

@@ -27,7 +27,7 @@ from __future__ import annotations
 import numpy as np
 
 from vcskill.models.linear import as_vector, check_count, check_nonneg
-from vcskill.models.prior import SpringPrior
+from vcskill.models.prior import PAPER_ETA, SpringPrior
 from vcskill.task import ACT_DIM, OBS_DIM, TaskConfig, denormalize_action, denormalize_obs
 
 _E, _DX = slice(0, 3), slice(9, 12)  # blocks of eq. (8)
@@ -41,7 +41,7 @@ class ClampingEstimator:
     task:
         Normalization (obs_scale, step limit) — the estimate is formed in SI units per DOF.
     eta0:
-        The constant η (3,) shrunk toward and returned with no data (default ``task.eta``).
+        The constant η (3,) shrunk toward and returned with no data (default PAPER_ETA).
     window:
         FIFO length (default 5, the n of R_fitting).
     strength:
@@ -60,7 +60,7 @@ class ClampingEstimator:
 
     def __init__(self, task: TaskConfig, eta0=None, window: int = 5, strength: float = 1.0,
                  optimistic: bool = False):
-        eta0 = np.asarray(task.eta if eta0 is None else eta0, dtype=float)
+        eta0 = np.asarray(PAPER_ETA if eta0 is None else eta0, dtype=float)
         if eta0.shape != (3,) or not np.all((eta0 >= 0) & (eta0 <= 1)):
             raise ValueError(f"eta0: must be three probabilities in [0, 1], got {eta0}")
         self.eta0 = eta0

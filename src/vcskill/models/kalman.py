@@ -56,7 +56,7 @@ class KalmanLocalModel(PriorAndFit):
     Parameters
     ----------
     task, eta:
-        Prior of eq. (13) (η defaults to task.eta).
+        Prior of eq. (13) (η defaults to PAPER_ETA).
     n:
         FIFO length of R_fitting and of the prior's error memory (paper: 5).
     ridge, noise_floor:
@@ -117,6 +117,8 @@ class KalmanLocalModel(PriorAndFit):
         self.r_mode = r_mode
         self.P_fixed = _fixed(P_fixed, "P_fixed")
         self.R_fixed = _fixed(R_fixed, "R_fixed")
+        self._next = np.zeros((self.n, OBS_DIM))
+        """s' of each transition in the fit's ring buffer, row for row (residual_fit)."""
         self.gain = np.zeros((OBS_DIM, OBS_DIM))
         self.P_pred: np.ndarray | None = None
         self.R: np.ndarray | None = None
@@ -126,8 +128,20 @@ class KalmanLocalModel(PriorAndFit):
         if not self.residual_fit:
             return super().update(s, a, s_next)
         s, a = as_vector(s, OBS_DIM, "s"), as_vector(a, ACT_DIM, "a")
+        s_next = as_vector(s_next, OBS_DIM, "s_next")
         self.prior.update(s, a, s_next)
-        self.linear.update(s, a, as_vector(s_next, OBS_DIM, "s_next") - self.prior.mean(s, a))
+        self._next[self.linear.buffer.next_row] = s_next
+        self.linear.update(s, a, s_next - self.prior.mean(s, a))
+        if self.eta_online:
+            self._recompute_residuals()
+
+    def _recompute_residuals(self) -> None:
+        """Every stored residual against the prior's η̂ now in force. Residuals taken against the η̂ of
+        their own update would make z = ŝ'_prior + fit wrong at the very points fitted."""
+        buffer = self.linear.buffer
+        for row, x in enumerate(buffer.X):
+            buffer.Y[row] = self._next[row] - self.prior.mean(x[:OBS_DIM], x[OBS_DIM:])
+        self.linear.update_fitted()
 
     def reset(self) -> None:
         super().reset()

@@ -82,6 +82,11 @@ class TransitionBuffer:
         self.count = 0
 
     @property
+    def next_row(self) -> int:
+        """The row the next ``push`` writes."""
+        return self._head
+
+    @property
     def Z(self) -> np.ndarray:
         """Joint rows [s, a, s'] of the stored transitions, shape (N, 32) (a view)."""
         return self._Z[: self.count]
@@ -159,6 +164,10 @@ class LinearGaussianFit(LocalModel):
 
     def reset(self) -> None:
         self.buffer.clear()
+        self._fit = None
+
+    def update_fitted(self) -> None:
+        """The buffer's rows were changed in place: refit on the next query."""
         self._fit = None
 
     @property

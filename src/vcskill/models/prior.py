@@ -31,6 +31,9 @@ from vcskill.models.base import LocalModel
 from vcskill.models.linear import DEFAULT_VAR, as_vector, check_count, check_nonneg
 from vcskill.task import ACT_DIM, OBS_DIM, TaskConfig
 
+PAPER_ETA = (0.99, 0.99, 0.99)
+"""The paper's clamping probabilities η of eq. (13) (§III.C): every DOF almost surely clamped."""
+
 _E, _F, _DF, _DX, _XI = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), 12  # eq. (8)
 
 
@@ -42,7 +45,7 @@ class SpringPrior(LocalModel):
     task:
         Limits (normalization) and hole depth H.
     eta:
-        Clamping probabilities η (3,); default ``task.eta`` = (0.99, 0.99, 0.99) (§III.C).
+        Clamping probabilities η (3,); default PAPER_ETA = (0.99, 0.99, 0.99) (§III.C).
     n:
         How many of its own last prediction errors the prior remembers (paper: the same n = 5
         as R_fitting) for P = the average error covariance (eq. 14 text).
@@ -69,7 +72,7 @@ class SpringPrior(LocalModel):
         p_floor: float = 1e-6,
     ):
         self.task = task
-        eta = np.asarray(task.eta if eta is None else eta, dtype=float)
+        eta = np.asarray(PAPER_ETA if eta is None else eta, dtype=float)
         if eta.shape != (3,) or not np.all((eta >= 0) & (eta <= 1)):
             raise ValueError(f"eta: must be three probabilities in [0, 1], got {eta}")
         self.eta = eta

@@ -1,0 +1,97 @@
+"""What runs beside Algorithm 1's loop after each training episode, in SB3's ``EvalCallback`` style.
+
+The loop (``Trainer.run_episode``) calls ``on_episode_end(trainer, record)`` on each callback in
+order, after the episode's record is appended:
+
+1. :class:`PeriodicEvaluation` — every ``eval_every`` episodes, deterministic episodes from the
+   fixed training-range starts in an env of its own (training is not disturbed); it fills
+   ``record.eval_success`` / ``eval_return`` and writes the diagnostics row;
+2. :class:`ActorFreeze` — once an evaluation inserts from every start, the actor's learning rate
+   goes to 0 (the critic keeps learning);
+3. :class:`BestPolicy` — keeps the weights of the best evaluated policy (the latest among ties),
+   selected on the training-range starts, never on Table II's; the run delivers it.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from vcskill.agents.diagnostics import DIAGNOSTICS_FILE, Diagnostics, learner_diagnostics
+from vcskill.agents.evaluation import evaluate_starts
+from vcskill.agents.runlog import EpisodeRecord
+from vcskill.env import PegInHoleEnv
+from vcskill.rollout import Step, evaluation_starts
+from vcskill.task import TaskConfig
+
+EVAL_STARTS = 10
+"""Fixed starts (tilt, offset) from the training range per periodic evaluation."""
+
+
+class EpisodeCallback(Protocol):
+    def on_episode_end(self, trainer, record: EpisodeRecord) -> None:
+        """Episode ``record.episode`` ended; ``trainer.records[-1]`` is ``record``."""
+
+
+class PeriodicEvaluation:
+    """Deterministic evaluation every ``every`` episodes on EVAL_STARTS fixed starts, with diagnostics."""
+
+    def __init__(self, every: int, task: TaskConfig, gamma: float, out_dir: Path, starts: int | None = None):
+        self.every, self.task, self.gamma = int(every), task, float(gamma)
+        self.starts = evaluation_starts(task, EVAL_STARTS if starts is None else starts)
+        self.diagnostics = Diagnostics(Path(out_dir) / DIAGNOSTICS_FILE)
+        self._env: PegInHoleEnv | None = None
+
+    def on_episode_end(self, trainer, record: EpisodeRecord) -> None:
+        if record.episode % self.every:
+            return
+        started = time.perf_counter()
+        outcomes, first_obs, discounted = self.evaluate(trainer.deterministic_policy)
+        trainer.eval_time_s += time.perf_counter() - started
+        record.eval_success = sum(o.success for o in outcomes) / len(outcomes)
+        record.eval_return = float(np.mean([o.episode_return for o in outcomes]))
+        row = learner_diagnostics(trainer, np.array(first_obs), discounted)
+        self.diagnostics.write(row, trainer.model.logger)
+
+    def evaluate(self, policy):
+        """(outcomes, first observations, discounted returns) of ``policy`` from the fixed starts."""
+        if self._env is None:
+            self._env = PegInHoleEnv(self.task, on_overload="recover")
+        first_obs, returns = [], []
+
+        def add(step: Step) -> None:  # per episode: its first observation and discounted return
+            if step.t == 0:
+                first_obs.append(step.obs)
+                returns.append(0)
+            returns[-1] += self.gamma ** step.t * step.reward
+
+        outcomes = evaluate_starts(policy, self._env, self.starts, on_step=add)
+        return outcomes, first_obs, returns
+
+
+class ActorFreeze:
+    """Once a periodic evaluation reaches 1.0 (every start inserted), the actor's learning rate is 0.
+
+    1.0 was chosen over 0.9 on tuning seeds 100–109 (10/10 seeds insert from every θ ∈ −3…3°
+    against 9/10; docs/agents.md). SAC's entropy coefficient keeps its own rate."""
+
+    def on_episode_end(self, trainer, record: EpisodeRecord) -> None:
+        if record.eval_success is not None and record.eval_success >= 1.0 and trainer.model.actor_learning_rate > 0:
+            trainer.model.actor_learning_rate = 0.0
+
+
+class BestPolicy:
+    """The weights of the best periodic evaluation so far (the latest among ties): ``best`` holds
+    episode, eval_success and weights."""
+
+    def __init__(self, best: dict | None = None):
+        self.best = best
+
+    def on_episode_end(self, trainer, record: EpisodeRecord) -> None:
+        if record.eval_success is None or (self.best is not None and record.eval_success < self.best["eval_success"]):
+            return
+        weights = {k: v.detach().clone() for k, v in trainer.model.policy.state_dict().items()}
+        self.best = {"episode": record.episode, "eval_success": record.eval_success, "weights": weights}
