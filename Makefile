@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml constraints.txt
 # a fresh run each time: `vcskill train` never overwrites a run folder
 demo: $(STAMP)
 	rm -rf runs/demo
-	$(VENV)/bin/vcskill train --method mge --episodes 110 --seed 0 --eval-every 5 --out runs/demo
+	$(VENV)/bin/vcskill train --method mge --episodes 110 --seed 0 --out runs/demo
 	@echo "deterministic success inside the training range (±3°), both signs of tilt:"
 	$(VENV)/bin/vcskill evaluate runs/demo --angles 0:3 --trials 5
 

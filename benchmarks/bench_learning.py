@@ -1,11 +1,13 @@
-"""Learning benchmark (issue 11): named config variants × seeds, deterministic eval every 5 episodes.
+"""Learning benchmark: named config variants × seeds, deterministic eval every 5 episodes.
 
-    PYTHONPATH=src python benchmarks/bench_learning.py --variants paper,bc --seeds 100-103 [--workers 2]
+    PYTHONPATH=src python benchmarks/bench_learning.py --variants default,paper --seeds 100-103 [--workers 2]
+    PYTHONPATH=src python benchmarks/bench_learning.py --variants default,w6 --set 'default+w6:cloning.weight=0.6'
 
-Per variant: episodes to deterministic ≥ 90 % per seed (median, reached n/N), final success (ep 110),
-min over the last 4 evaluations, ±θ success (θ = 0…a° over the training range a, 5 offsets each;
-worst |s(+θ)−s(−θ)|, seeds with 1.0 at every θ ∈ −a…a°), actor saturation, Q(s0) vs MC return, wall time per run.
-Never run seeds 0–9 here: they are the evaluation seeds.
+Variants are the presets of ``vcskill.agents.config.PRESETS`` (the one place they are defined) and
+those made with --set. Per variant: episodes to deterministic ≥ 90 % per seed (median, reached n/N),
+final success (ep 110), min over the last 4 evaluations, ±θ success (θ = 0…a° over the training range
+a, 5 offsets each; worst |s(+θ)−s(−θ)|, seeds with 1.0 at every θ ∈ −a…a°), actor saturation, Q(s0)
+vs MC return, wall time per run. Never run seeds 0–9 here: they are the evaluation seeds.
 """
 
 from __future__ import annotations
@@ -21,16 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
-PAPER = dict(actor_noise_scale=1.0, bc_weight=0.0, bc_self_imitation=False, symmetric_actor=False, n_step_returns=1)
-BC = dict(PAPER, bc_weight=0.4, actor_noise_scale=0.5)
-VARIANTS: dict[str, dict] = {
-    "paper": PAPER,
-    "bc": BC,
-    "bc-sym": dict(BC, symmetric_actor=True),
-    "bc-sym-si": dict(BC, symmetric_actor=True, bc_self_imitation=True),
-    "bc-si": dict(BC, bc_self_imitation=True),
-    "default": {},  # TrainConfig's defaults
-}
+from vcskill.agents.config import PRESETS, merge_changes
+
+VARIANTS: dict[str, dict] = dict(PRESETS)
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -55,8 +50,9 @@ def run_one(job):
     overrides = dict(overrides)
     method = overrides.pop("method", method)  # a variant may name its own method (e.g. mge-td3)
     out = Path(root) / f"{name}-s{seed}"
-    config = TrainConfig.from_dict(dict(method=method, episodes=episodes, seed=seed, eval_every=5, tensorboard=False,
-                                        checkpoint_every=1000, **overrides))
+    config = TrainConfig.from_preset("default", merge_changes(overrides, {
+        "method": method, "episodes": episodes, "seed": seed,
+        "run": {"eval_every": 5, "tensorboard": False, "checkpoint_every": 1000}}))
     started = time.perf_counter()
     result = train(config, out, plot=False)
     wall = time.perf_counter() - started
@@ -103,15 +99,15 @@ def summarize(rows, episodes):
 
 def main(argv=None):
     parser = argparse.ArgumentParser()
-    parser.add_argument("--variants", default="paper,bc")
+    parser.add_argument("--variants", default="default,paper", help="comma-separated presets or --set variants")
     parser.add_argument("--seeds", default="100-103")
     parser.add_argument("--episodes", type=int, default=110)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--method", default="mge")
     parser.add_argument("--out", default="/tmp/learn/bench")
-    parser.add_argument("--set", action="append", default=[], metavar="VARIANT:FIELD=VALUE",
-                        help="define/extend a variant, e.g. bc2:bc_weight=1.0 (based on 'bc' unless "
-                             "VARIANT=BASE+NAME)")
+    parser.add_argument("--set", action="append", default=[], metavar="VARIANT:GROUP.FIELD=VALUE",
+                        help="define/extend a variant, e.g. w6:cloning.weight=0.6 (based on 'default' unless "
+                             "VARIANT=BASE+NAME; VALUE is JSON)")
     parser.add_argument("--merge", nargs="+", metavar="ROWS.json",
                         help="only print the table of earlier batches' rows.json files (variant names as run)")
     args = parser.parse_args(argv)
@@ -125,11 +121,12 @@ def main(argv=None):
         target, _, assignment = item.partition(":")
         base, _, new = target.partition("+")
         if not new:
-            base, new = ("bc" if target not in VARIANTS else target), target
-        field, _, value = assignment.partition("=")
-        variant = dict(VARIANTS.get(new, VARIANTS[base]))
-        variant[field] = json.loads(value)
-        VARIANTS[new] = variant
+            base, new = ("default" if target not in VARIANTS else target), target
+        path, _, value = assignment.partition("=")
+        change: dict = json.loads(value)
+        for key in reversed(path.split(".")):
+            change = {key: change}
+        VARIANTS[new] = merge_changes(VARIANTS.get(new, VARIANTS[base]), change)
     seeds = parse_seeds(args.seeds)
     root = Path(args.out) / time.strftime("%H%M%S")
     jobs = [(v, VARIANTS[v], s, args.episodes, str(root), args.method) for s in seeds for v in args.variants.split(",")]

@@ -5,12 +5,13 @@ Target for H = 1: median ≤ 1 ms, p99 ≤ 5 ms (the robot's cycle is 500 ms).
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
 
-from vcskill.agents.mge import exploration_mpc
 from vcskill.env import PegInHoleEnv
+from vcskill.planning.settings import EXPLORATION, guide_planner
 
 
 def main(steps: int = 600) -> None:
@@ -18,7 +19,7 @@ def main(steps: int = 600) -> None:
     print(f"{'horizon':<10}{'median':>8}{'p99':>8}{'max':>8}{'iterations med':>16}")
     for horizon in (1, 5):
         env = PegInHoleEnv()
-        mpc = exploration_mpc(env.task, horizon=horizon)
+        mpc = guide_planner(env.task, dataclasses.replace(EXPLORATION, horizon=horizon))
         rng = np.random.default_rng(0)
         obs, _ = env.reset(seed=0)
         times, iterations = [], []

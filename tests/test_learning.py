@@ -46,7 +46,8 @@ def test_demo_buffer_holds_exactly_the_stored_mpc_steps(tmp_path, on_overload):
 
     task = TaskConfig(max_steps=12, force_limit_xy_N=4.0, torque_limit_Nm=0.05, start_gap_mm=0.0)  # overloads
     config = TrainConfig.from_dict({"method": "mge", "episodes": 4, "seed": 5, "task": task, "on_overload": on_overload,
-                                    "guide": {"episodes": 2}, "cloning": {"weight": 0.4}, "run": {"tensorboard": False}})
+                                    "guide": {"episodes": 2}, "cloning": {"weight": 0.4},
+                                    "run": {"tensorboard": False}})
     trainer = Trainer.fresh(config, tmp_path)
     records = [trainer.run_episode() for _ in range(4)]
     assert sum(r.overloads for r in records) > 0
@@ -72,7 +73,7 @@ def test_paper_preset_turns_every_new_mechanism_off():
     assert default.cloning.weight == 0.4 and default.learner.symmetric_actor and default.cloning.self_imitation
     assert default.learner.actor_noise_scale * default.learner.noise_sigma == pytest.approx(0.1)
     assert TrainConfig.from_preset("paper-learner") == paper.replace(guide=GuideConfig(eta="constant"))
-    for name, fields in PRESETS.items():  # every preset is a valid config that reloads from its TOML
+    for name in PRESETS:  # every preset is a valid config that reloads from its TOML
         config = TrainConfig.from_preset(name)
         assert TrainConfig.from_toml(config.to_toml()) == config, name
 
@@ -81,7 +82,8 @@ def test_paper_preset_turns_every_new_mechanism_off():
 def test_paper_preset_reproduces_the_log_of_the_code_before_the_recipe(tmp_path, monkeypatch, method):
     """tests/data/paper-*-seed0-10ep.csv were written by the code before issue 11 (commit 7f55e77,
     `vcskill train --method M --episodes 10 --seed 0 --eval-every 5`). The paper preset writes the same
-    bytes in every training column — with the settling refinement and the retry turned off, the physics changes since that
+    bytes in every training column — with the settling refinement and the retry turned off, the physics
+    changes since that
     alter these runs (docs/task.md; without the retry off, a failing step of the MGE run differs). The
     preset was called 'paper' then; it is 'paper-learner' now ('paper' plans with the bare planner)."""
     import functools
@@ -96,7 +98,8 @@ def test_paper_preset_reproduces_the_log_of_the_code_before_the_recipe(tmp_path,
                                                         "run": {"eval_every": 5, "tensorboard": False}})
     train(config, tmp_path / "run", plot=False)
     golden = Path(__file__).parent / "data" / f"paper-{method}-seed0-10ep.csv"
-    ours, theirs = (list(csv.DictReader(open(path, newline=""))) for path in (tmp_path / "run" / "episodes.csv", golden))
+    paths = (tmp_path / "run" / "episodes.csv", golden)
+    ours, theirs = (list(csv.DictReader(open(path, newline=""))) for path in paths)
     assert len(ours) == len(theirs) and list(ours[0]) == list(theirs[0])
     for a, b in zip(ours, theirs, strict=True):
         for column in a:

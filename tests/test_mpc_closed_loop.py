@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from vcskill.agents.mge import EXPLORATION_STIFFNESS_FLOOR, exploration_mpc
 from vcskill.env import PegInHoleEnv
 from vcskill.experiments.baselines import MPCController
+from vcskill.planning.settings import EXPLORATION, guide_planner
 from vcskill.rollout import Start, rollout
 
 
@@ -20,12 +20,12 @@ def test_mpc_inserts_from_0_and_1_degree(angle_deg, offset_mm):
 
 def test_mpc_actions_inside_bounds_and_stiffness_floor():
     env = PegInHoleEnv()
-    mpc = exploration_mpc(env.task)
+    mpc = guide_planner(env.task)
     obs, _ = env.reset(seed=3)
     for _ in range(15):
         action = mpc.act(obs)
         assert np.all(action >= -1) and np.all(action <= 1)
-        assert np.all((action[3:] + 1) / 2 >= np.array(EXPLORATION_STIFFNESS_FLOOR) - 1e-9)
+        assert np.all((action[3:] + 1) / 2 >= np.array(EXPLORATION.stiffness_floor) - 1e-9)
         next_obs, _, terminated, truncated, _ = env.step(action)
         mpc.observe(obs, action, next_obs)
         obs = next_obs

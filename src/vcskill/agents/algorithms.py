@@ -23,19 +23,25 @@ from vcskill.agents.replay import MixedReplayBuffer
 class SplitLearningRate:
     """Mixin for SB3 off-policy algorithms: ``actor_learning_rate`` and ``critic_learning_rate``.
 
-    Any other optimizer (SAC's entropy coefficient) follows the actor's rate, as in SB3 where
-    it follows the single ``learning_rate``.
+    Any other optimizer (SAC's entropy coefficient) keeps the actor's rate as configured, as in SB3
+    where it follows the single ``learning_rate``: the actor freeze (``actor_learning_rate`` → 0)
+    does not stop it.
     """
+
+    entropy_learning_rate: float | None = None  # the class default serves models saved before it
 
     def __init__(self, *args, actor_learning_rate: float | None = None,
                  critic_learning_rate: float | None = None, **kwargs):
         self.actor_learning_rate = actor_learning_rate
         self.critic_learning_rate = critic_learning_rate
+        self.entropy_learning_rate = actor_learning_rate
         super().__init__(*args, **kwargs)
 
     def _rate_for(self, optimizer) -> float:
         if optimizer is self.critic.optimizer and self.critic_learning_rate is not None:
             return float(self.critic_learning_rate)
+        if optimizer is not self.actor.optimizer and self.entropy_learning_rate is not None:
+            return float(self.entropy_learning_rate)
         if self.actor_learning_rate is not None:
             return float(self.actor_learning_rate)
         return float(self.lr_schedule(self._current_progress_remaining))

@@ -79,7 +79,8 @@ class LearnerConfig:
     def _validate(self, method: str) -> None:
         if not (isinstance(self.net_arch, tuple) and self.net_arch
                 and all(isinstance(n, int) and not isinstance(n, bool) and n > 0 for n in self.net_arch)):
-            raise ConfigError("learner.net_arch", f"must be a non-empty list of positive integers, got {self.net_arch!r}")
+            raise ConfigError("learner.net_arch",
+                              f"must be a non-empty list of positive integers, got {self.net_arch!r}")
         for name in ("actor_learning_rate", "critic_learning_rate", "tau"):
             _number(self, "learner", name, low=0.0, low_open=True, high=1.0)
         _number(self, "learner", "gamma", low=0.0, high=1.0)
@@ -178,8 +179,9 @@ class RunConfig:
         if not self.eval_every:
             needing = [f"run.{name}" for name in ("freeze_actor", "keep_best_policy") if getattr(self, name)]
             if needing:
-                raise ConfigError("run.eval_every", f"0 turns off the periodic evaluations that {' and '.join(needing)} "
-                                  "act on: set eval_every > 0 (the recipe's 5) or set them false")
+                raise ConfigError("run.eval_every", f"0 turns off the periodic evaluations that "
+                                  f"{' and '.join(needing)} act on: set eval_every > 0 (the recipe's 5) "
+                                  "or set them false")
 
 
 GROUPS: dict[str, type] = {"learner": LearnerConfig, "cloning": CloningConfig, "guide": GuideConfig,
@@ -224,7 +226,8 @@ class TrainConfig:
             raise ConfigError("task", f"must be a TaskConfig, got {type(self.task).__name__}")
         self._validate_environment()
         if self.guide.upright_above_deg > 0 and not self.task.observe_tilt:
-            raise ConfigError("guide.upright_above_deg", "the upright guide reads the measured tilt: set task.observe_tilt")
+            raise ConfigError("guide.upright_above_deg",
+                              "the upright guide reads the measured tilt: set task.observe_tilt")
         if self.task.observe_tilt and self.mechanism == "imr":
             raise ConfigError("task.observe_tilt", "ImR's model rollouts predict observation (8) only")
         if self.guide.eta == "optimistic" and self.guide.planner != "exploration":

@@ -13,8 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vcskill.agents.mge import UPRIGHT_STIFFNESS, exploration_mpc
+from vcskill.agents.mge import UPRIGHT_STIFFNESS
 from vcskill.env import start_height
+from vcskill.planning.settings import guide_planner
 from vcskill.task import TaskConfig, normalize_action
 
 
@@ -108,7 +109,7 @@ class MPCController:
 
     def __init__(self, task: TaskConfig):
         self.task = task
-        self.mpc = exploration_mpc(task)
+        self.mpc = guide_planner(task)  # the exploration settings, constant η
         self._last: tuple[np.ndarray, np.ndarray] | None = None
 
     def reset(self) -> None:

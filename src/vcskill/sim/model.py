@@ -75,24 +75,42 @@ def _f(values) -> str:
     return " ".join(f"{v:.9g}" for v in values)
 
 
-def build_mjcf(task: TaskConfig, physics: PhysicsConfig) -> str:
-    """The MJCF string; every length from the TaskConfig, converted to metres."""
-    mm = 1e-3
-    d, D = task.peg_width_mm * mm, task.hole_width_mm * mm
-    H, r = task.hole_depth_mm * mm, task.fillet_mm * mm
-    L, t = task.peg_length_mm * mm, task.peg_thickness_mm * mm
-    rho, W = task.edge_radius_mm * mm, task.table_half_width_mm * mm
-    ht = t / 2
-    cc = task.compliance_center_mm * mm
-    floor_thick = 10 * mm
+@dataclass(frozen=True)
+class _Dims:
+    """The TaskConfig's lengths in metres, named as in the paper's figures (d, D, H, r, ...)."""
 
-    peg_geoms = [
+    d: float
+    D: float
+    H: float
+    r: float
+    L: float
+    ht: float
+    rho: float
+    W: float
+    cc: float
+    floor_thick: float
+
+    @classmethod
+    def of(cls, task: TaskConfig) -> _Dims:
+        mm = 1e-3
+        return cls(
+            d=task.peg_width_mm * mm, D=task.hole_width_mm * mm, H=task.hole_depth_mm * mm,
+            r=task.fillet_mm * mm, L=task.peg_length_mm * mm, ht=task.peg_thickness_mm * mm / 2,
+            rho=task.edge_radius_mm * mm, W=task.table_half_width_mm * mm,
+            cc=task.compliance_center_mm * mm, floor_thick=10 * mm,
+        )
+
+
+def _peg_geoms(g: _Dims) -> list[str]:
+    """The peg: a box, and with a fillet a narrower bottom band whose corners are two capsules."""
+    d, r, L, ht = g.d, g.r, g.L, g.ht
+    geoms = [
         # main body above the fillet band
         f'<geom name="peg_body" type="box" pos="0 {_f([r + (L - r) / 2])} 0" '
         f'size="{_f([d / 2, (L - r) / 2, ht])}"/>',
     ]
     if r > 0:
-        peg_geoms += [
+        geoms += [
             # bottom band, narrower by the fillet radius, closed by two capsules (the fillets)
             f'<geom name="peg_bottom" type="box" pos="0 {_f([r / 2])} 0" '
             f'size="{_f([d / 2 - r, r / 2, ht])}"/>',
@@ -101,35 +119,42 @@ def build_mjcf(task: TaskConfig, physics: PhysicsConfig) -> str:
             f'<geom name="peg_fillet_right" type="capsule" fromto="{_f([d / 2 - r, r, -ht + r])} '
             f'{_f([d / 2 - r, r, ht - r])}" size="{_f([r])}"/>',
         ]
+    return geoms
 
-    hole_geoms = []
+
+def _hole_geoms(g: _Dims) -> list[str]:
+    """The hole: two walls (each with a rounded top inner edge when ρ > 0) and the floor."""
+    D, H, rho, W, ht = g.D, g.H, g.rho, g.W, g.ht
+    geoms = []
     for side, sign in (("left", -1.0), ("right", 1.0)):
         inner = sign * D / 2
         # the wall's top, cut back by the edge radius; the slot extends to the table's edge
         outer_span = (W - D / 2 - rho) / 2
-        hole_geoms.append(
+        geoms.append(
             f'<geom name="table_{side}" type="box" pos="{_f([sign * (D / 2 + rho + outer_span), -H / 2, 0])}" '
             f'size="{_f([outer_span, H / 2, ht * 2])}"/>'
         )
         if rho > 0:
             # inner face below the rounded edge, and the rounded top inner edge itself
-            hole_geoms.append(
+            geoms.append(
                 f'<geom name="wall_{side}" type="box" pos="{_f([inner + sign * rho / 2, -(H + rho) / 2, 0])}" '
                 f'size="{_f([rho / 2, (H - rho) / 2, ht * 2])}"/>'
             )
-            hole_geoms.append(
+            geoms.append(
                 f'<geom name="edge_{side}" type="capsule" '
                 f'fromto="{_f([inner + sign * rho, -rho, -ht * 2])} {_f([inner + sign * rho, -rho, ht * 2])}" '
                 f'size="{_f([rho])}"/>'
             )
-    hole_geoms.append(
-        f'<geom name="hole_floor" type="box" pos="{_f([0, -H - floor_thick / 2, 0])}" '
-        f'size="{_f([W, floor_thick / 2, ht * 2])}"/>'
+    geoms.append(
+        f'<geom name="hole_floor" type="box" pos="{_f([0, -H - g.floor_thick / 2, 0])}" '
+        f'size="{_f([W, g.floor_thick / 2, ht * 2])}"/>'
     )
+    return geoms
 
-    return f"""
-<mujoco model="vcskill_peg_in_hole_2d">
-  <compiler angle="radian" autolimits="true"/>
+
+def _options_and_defaults(task: TaskConfig, physics: PhysicsConfig) -> str:
+    """Solver options and the contact defaults every geom inherits (the friction is the task's)."""
+    return f"""  <compiler angle="radian" autolimits="true"/>
   <option timestep="{physics.timestep}" integrator="implicitfast" solver="Newton"
           iterations="{physics.solver_iterations}" tolerance="{physics.solver_tolerance}"
           cone="elliptic" impratio="{physics.impratio}" gravity="0 0 0"/>
@@ -137,31 +162,42 @@ def build_mjcf(task: TaskConfig, physics: PhysicsConfig) -> str:
     <geom solref="{physics.solref}" solimp="{physics.solimp}" margin="0"
           friction="{task.friction} 0.005 0.0001" condim="3"/>
   </default>
-  <worldbody>
+"""
+
+
+def _actuators(physics: PhysicsConfig) -> str:
+    """One filtered spring per joint; gain and bias are zero here, the robot sets them every step."""
+    springs = "".join(
+        f"""    <general name="spring_{dof}" joint="{dof}" dyntype="filterexact" dynprm="{physics.reference_filter_s}"
+             gaintype="fixed" gainprm="0" biastype="affine" biasprm="0 0 0"/>
+"""
+        for dof in "xyw"
+    )
+    return f"  <actuator>\n{springs}  </actuator>\n"
+
+
+def build_mjcf(task: TaskConfig, physics: PhysicsConfig) -> str:
+    """The MJCF string; every length from the TaskConfig, converted to metres."""
+    g = _Dims.of(task)
+    return f"""
+<mujoco model="vcskill_peg_in_hole_2d">
+{_options_and_defaults(task, physics)}  <worldbody>
     <body name="hole" pos="0 0 0">
-      {"".join(hole_geoms)}
+      {"".join(_hole_geoms(g))}
     </body>
     <body name="peg" pos="0 0 0">
-      <inertial pos="0 {cc} 0" mass="{physics.peg_mass}"
+      <inertial pos="0 {g.cc} 0" mass="{physics.peg_mass}"
                 diaginertia="{physics.peg_inertia} {physics.peg_inertia} {physics.peg_inertia}"/>
       <joint name="x" type="slide" axis="1 0 0"/>
       <joint name="y" type="slide" axis="0 1 0"/>
-      <joint name="w" type="hinge" axis="0 0 1" pos="0 {cc} 0"/>
-      {"".join(peg_geoms)}
+      <joint name="w" type="hinge" axis="0 0 1" pos="0 {g.cc} 0"/>
+      {"".join(_peg_geoms(g))}
     </body>
   </worldbody>
   <contact>
     <exclude body1="hole" body2="hole"/>
   </contact>
-  <actuator>
-    <general name="spring_x" joint="x" dyntype="filterexact" dynprm="{physics.reference_filter_s}"
-             gaintype="fixed" gainprm="0" biastype="affine" biasprm="0 0 0"/>
-    <general name="spring_y" joint="y" dyntype="filterexact" dynprm="{physics.reference_filter_s}"
-             gaintype="fixed" gainprm="0" biastype="affine" biasprm="0 0 0"/>
-    <general name="spring_w" joint="w" dyntype="filterexact" dynprm="{physics.reference_filter_s}"
-             gaintype="fixed" gainprm="0" biastype="affine" biasprm="0 0 0"/>
-  </actuator>
-</mujoco>
+{_actuators(physics)}</mujoco>
 """
 
 
