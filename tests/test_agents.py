@@ -134,6 +134,24 @@ def test_a_config_of_the_flat_form_names_the_new_place_of_each_field():
         TrainConfig.from_toml("[task]\neta = [0.9, 0.9, 0.9]")  # η is the planner's now
 
 
+def test_a_policy_saved_with_the_flat_config_loads_as_the_same_recipe():
+    """Policies and runs saved before issue 19 carry the flat form (tests/data: written by commit
+    7a1b3b1); upgraded, each is today's preset, and a run without evaluations keeps neither the
+    freeze nor the best policy (they never acted without evaluations)."""
+    import json
+    from pathlib import Path
+
+    from vcskill.agents.config import upgrade_flat
+
+    saved = json.loads((Path(__file__).parent / "data" / "flat-configs-7a1b3b1.json").read_text())
+    upgraded = {name: TrainConfig.from_dict(upgrade_flat(values)) for name, values in saved.items()}
+    assert upgraded["default-eval5"] == TrainConfig()
+    assert upgraded["paper"] == TrainConfig.from_preset("paper-learner")
+    assert upgraded["full-range"] == TrainConfig.from_preset("full-range")
+    assert upgraded["default"] == TrainConfig.from_dict(
+        {"run": {"eval_every": 0, "freeze_actor": False, "keep_best_policy": False}})
+
+
 def test_the_config_has_at_most_30_fields_in_groups_that_reload():
     import dataclasses
 

@@ -422,6 +422,32 @@ FLAT_KEYS: dict[str, str] = {
 }
 
 
+def upgrade_flat(values: dict) -> dict:
+    """A config of the flat form (a run or policy saved before issue 19) in today's nested form: moved
+    fields to their place, removed ones dropped (they held their defaults in every preset), the task's
+    η dropped (the planner's now). What the old code did is kept: without evaluations neither the
+    freeze nor the best policy ever acted."""
+    nested: dict = {}
+    for key, value in values.items():
+        place = FLAT_KEYS.get(key, "")
+        if key == "task" and isinstance(value, dict):
+            nested["task"] = {k: v for k, v in value.items() if k != "eta"}
+        elif key not in FLAT_KEYS:
+            nested[key] = value
+        elif " " not in place:  # a plain move, "group.field"
+            group, name = place.split(".")
+            nested.setdefault(group, {})[name] = value
+    guide, run = nested.setdefault("guide", {}), nested.setdefault("run", {})
+    if values.get("model_eta_online") is not None:
+        guide["eta"] = ("optimistic" if values.get("model_eta_optimistic") else "online") \
+            if values["model_eta_online"] else "constant"
+    if "consolidate_lr_factor" in values:
+        run["freeze_actor"] = values["consolidate_lr_factor"] < 1
+    if not run.get("eval_every", 0):
+        run.update(eval_every=0, freeze_actor=False, keep_best_policy=False)
+    return nested
+
+
 def _refuse_flat_keys(values: dict) -> None:
     old = [key for key in values if key in FLAT_KEYS]
     if old:

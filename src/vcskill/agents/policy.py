@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vcskill.agents.config import TrainConfig
+from vcskill.agents.config import FLAT_KEYS, TrainConfig, upgrade_flat
 
 POLICY_FILE = "policy.zip"
 
@@ -54,6 +54,7 @@ def load_policy(path: str | Path) -> TrainedPolicy:
         raise ValueError(f"{zip_path} is not an SB3 policy zip: {exc}") from None
     if not data or "vcskill_config" not in data:
         raise ValueError(f"{zip_path} was not saved by vcskill train (no vcskill_config in it)")
-    config = TrainConfig.from_dict(data["vcskill_config"])
+    saved = data["vcskill_config"]
+    config = TrainConfig.from_dict(upgrade_flat(saved) if any(key in FLAT_KEYS for key in saved) else saved)
     model = load_algorithm(zip_path, config.algorithm)
     return TrainedPolicy(model=model, config=config, path=zip_path)
