@@ -49,61 +49,91 @@ def _pyplot():
 # --- Fig. 4 -----------------------------------------------------------------------------------
 def fig4(runs: dict[str, list[dict]], out: Path, eval_every: int = 5) -> dict:
     """Mean ± std training return per episode, the std curve, episodes to 90 %, AUC, Mann–Whitney."""
+    plt = _pyplot()
+    summary_rows = [_fig4_row(method, results) for method, results in runs.items()]
+    curves = {method: row.pop("_returns") for method, row in zip(runs, summary_rows, strict=True)}
+    _add_mann_whitney(summary_rows, list(runs))
+    for row in summary_rows:  # the per-run arrays served the Mann–Whitney tests only
+        row.pop("_censored")
+        row.pop("_eval_auc")
+    _write_csv(out / "fig4_summary.csv", summary_rows)
+    _write_csv(out / "fig4_curves.csv", _fig4_curve_rows(curves))
+    _plot_fig4(plt, runs, curves, out / "fig4.png")
+    text = _fig4_table(summary_rows)
+    atomic_write_text(out / "fig4.md",
+        "# Fig. 4 — learning speed\n\n![Fig. 4](fig4.png)\n\n" + text
+        + f"\n90 % by deterministic evaluation (every {eval_every} episodes, 10 fixed starts from the training range); "
+        "rolling: 10-episode window of training success (for MGE it includes the I = 10 MPC episodes). "
+        "p: one-sided Mann–Whitney U over runs — MGE needs fewer episodes; MGE has the higher mean evaluation "
+        "success.\n"
+    )
+    return {"rows": summary_rows, "markdown": text}
+
+
+def _fig4_row(method: str, results: list[dict]) -> dict:
+    """One method's row of fig4_summary.csv, plus the per-run arrays the curves and the Mann–Whitney
+    tests need (``_returns``, ``_censored``, ``_eval_auc``; ``fig4`` removes them before writing)."""
+    returns = np.array([r["returns"] for r in results], dtype=float)  # (runs, episodes)
+    to90_eval = [r["episodes_to_90_eval"] for r in results]
+    to90_roll = [r["episodes_to_90_rolling"] for r in results]  # computed by the training loop
+    reached = [e for e in to90_eval if e is not None]
+    n_eps = returns.shape[1]
+    # unreached runs count as "more than the budget" for the median and the test
+    censored = np.array([e if e is not None else n_eps + 1 for e in to90_eval], dtype=float)
+    # a run without evaluations has no eval success: NaN, so the mean over runs is NaN too ("–")
+    eval_auc = [np.mean(r["eval_success"]) if r["eval_success"] else np.nan for r in results]
+    return {
+        "method": _label(method),
+        "runs": len(results),
+        "reached_90_eval": len(reached),
+        "episodes_to_90_eval_median": float(np.median(censored)),
+        "episodes_to_90_eval_q25": float(np.percentile(censored, 25)),
+        "episodes_to_90_eval_q75": float(np.percentile(censored, 75)),
+        "reached_90_rolling": sum(e is not None for e in to90_roll),
+        "auc_mean_return": float(returns.mean()),
+        "final_eval_success_mean": float(np.mean([r["eval_success"][-1] if r["eval_success"] else np.nan
+                                                  for r in results])),
+        "eval_success_auc": float(np.mean(eval_auc)),
+        "_eval_auc": np.array(eval_auc),
+        "training_successes_mean": float(np.mean([sum(r["successes"]) for r in results])),
+        "steps_mean": float(np.mean([r["steps"] for r in results])),
+        "wall_time_s_mean": float(np.mean([r["wall_time_s"] for r in results])),
+        "_censored": censored,
+        "_returns": returns,
+    }
+
+
+def _add_mann_whitney(summary_rows: list[dict], methods: list[str]) -> None:
+    """The two one-sided tests of every method against MGE (None where there is no MGE, for MGE
+    itself, or where the test is undefined: all values equal, or a run without evaluations)."""
     from scipy.stats import mannwhitneyu
 
-    plt = _pyplot()
-    summary_rows, curves = [], {}
-    for method, results in runs.items():
-        returns = np.array([r["returns"] for r in results], dtype=float)  # (runs, episodes)
-        curves[method] = returns
-        to90_eval = [r["episodes_to_90_eval"] for r in results]
-        to90_roll = [r["episodes_to_90_rolling"] for r in results]  # computed by the training loop
-        reached = [e for e in to90_eval if e is not None]
-        n_eps = returns.shape[1]
-        # unreached runs count as "more than the budget" for the median and the test
-        censored = np.array([e if e is not None else n_eps + 1 for e in to90_eval], dtype=float)
-        summary_rows.append({
-            "method": _label(method),
-            "runs": len(results),
-            "reached_90_eval": len(reached),
-            "episodes_to_90_eval_median": float(np.median(censored)),
-            "episodes_to_90_eval_q25": float(np.percentile(censored, 25)),
-            "episodes_to_90_eval_q75": float(np.percentile(censored, 75)),
-            "reached_90_rolling": sum(e is not None for e in to90_roll),
-            "auc_mean_return": float(returns.mean()),
-            "final_eval_success_mean": float(np.mean([r["eval_success"][-1] if r["eval_success"] else np.nan
-                                                      for r in results])),
-            "eval_success_auc": float(np.mean([np.mean(r["eval_success"]) if r["eval_success"] else np.nan
-                                               for r in results])),
-            "_eval_auc": np.array([np.mean(r["eval_success"]) if r["eval_success"] else np.nan for r in results]),
-            "training_successes_mean": float(np.mean([sum(r["successes"]) for r in results])),
-            "steps_mean": float(np.mean([r["steps"] for r in results])),
-            "wall_time_s_mean": float(np.mean([r["wall_time_s"] for r in results])),
-            "_censored": censored,
-        })
-    reference = "mge" if "mge" in runs else None
-    for row, method in zip(summary_rows, runs, strict=True):
+    reference = "mge" if "mge" in methods else None
+    for row, method in zip(summary_rows, methods, strict=True):
         row["mann_whitney_p_vs_mge"] = None
         row["mann_whitney_p_eval_auc"] = None
         if reference and method != reference:
-            mge_row = summary_rows[list(runs).index(reference)]
+            mge_row = summary_rows[methods.index(reference)]
             if np.ptp(np.concatenate([row["_censored"], mge_row["_censored"]])) > 0:
                 row["mann_whitney_p_vs_mge"] = float(
                     mannwhitneyu(mge_row["_censored"], row["_censored"], alternative="less").pvalue)
             a, b = mge_row["_eval_auc"], row["_eval_auc"]
             if np.all(np.isfinite(a)) and np.all(np.isfinite(b)) and np.ptp(np.concatenate([a, b])) > 0:
                 row["mann_whitney_p_eval_auc"] = float(mannwhitneyu(a, b, alternative="greater").pvalue)
-    for row in summary_rows:
-        row.pop("_censored")
-        row.pop("_eval_auc")
-    _write_csv(out / "fig4_summary.csv", summary_rows)
+
+
+def _fig4_curve_rows(curves: dict[str, np.ndarray]) -> list[dict]:
+    """fig4_curves.csv: mean and std of the training return over runs, per method and episode."""
     curve_rows = []
     for method, returns in curves.items():
         for e in range(returns.shape[1]):
             curve_rows.append({"method": _label(method), "episode": e + 1, "mean_return": returns[:, e].mean(),
                                "std_return": returns[:, e].std()})
-    _write_csv(out / "fig4_curves.csv", curve_rows)
+    return curve_rows
 
+
+def _plot_fig4(plt, runs: dict[str, list[dict]], curves: dict[str, np.ndarray], path: Path) -> None:
+    """fig4.png: (a) mean ± std return, (b) its std, (c) the deterministic evaluations."""
     fig, (ax_mean, ax_std, ax_eval) = plt.subplots(1, 3, figsize=(17, 4.4))
     for method, returns in curves.items():
         episodes = np.arange(1, returns.shape[1] + 1)
@@ -111,13 +141,7 @@ def fig4(runs: dict[str, list[dict]], out: Path, eval_every: int = 5) -> dict:
         (line,) = ax_mean.plot(episodes, mean, label=_label(method), lw=1.6)
         ax_mean.fill_between(episodes, mean - std, mean + std, color=line.get_color(), alpha=0.15)
         ax_std.plot(episodes, std, label=_label(method), lw=1.6)
-        evals = [r for r in runs[method] if r["eval_success"]]
-        if evals and all(r["eval_episodes"] == evals[0]["eval_episodes"] for r in evals):
-            success = np.array([r["eval_success"] for r in evals], dtype=float)
-            m, sd = success.mean(axis=0), success.std(axis=0)
-            ax_eval.plot(evals[0]["eval_episodes"], m, color=line.get_color(), lw=1.6, label=_label(method))
-            ax_eval.fill_between(evals[0]["eval_episodes"], np.clip(m - sd, 0, 1), np.clip(m + sd, 0, 1),
-                                 color=line.get_color(), alpha=0.12)
+        _plot_eval_success(ax_eval, runs[method], _label(method), line.get_color())
     ax_eval.set_title("(c) deterministic success on 10 fixed starts, mean ± std")
     ax_eval.set_xlabel("episode")
     ax_eval.set_ylim(-0.02, 1.02)
@@ -131,8 +155,23 @@ def fig4(runs: dict[str, list[dict]], out: Path, eval_every: int = 5) -> dict:
     ax_mean.set_ylabel("return")
     ax_mean.legend(fontsize=8)
     fig.tight_layout()
-    _save(fig, out / "fig4.png")
+    _save(fig, path)
 
+
+def _plot_eval_success(ax, results: list[dict], label: str, color) -> None:
+    """One method's evaluation curve, in its return curve's colour; drawn only when every run that
+    evaluated did so at the same episodes (else the mean over runs is not defined per episode)."""
+    evals = [r for r in results if r["eval_success"]]
+    if evals and all(r["eval_episodes"] == evals[0]["eval_episodes"] for r in evals):
+        success = np.array([r["eval_success"] for r in evals], dtype=float)
+        m, sd = success.mean(axis=0), success.std(axis=0)
+        ax.plot(evals[0]["eval_episodes"], m, color=color, lw=1.6, label=label)
+        ax.fill_between(evals[0]["eval_episodes"], np.clip(m - sd, 0, 1), np.clip(m + sd, 0, 1),
+                        color=color, alpha=0.12)
+
+
+def _fig4_table(summary_rows: list[dict]) -> str:
+    """The Markdown table of fig4.md (also returned by ``fig4``)."""
     lines = [
         "| method | runs | reached 90 % (eval) | episodes to 90 % (median [IQR]; unreached = budget + 1) "
         "| reached 90 % (rolling) | mean return (AUC / episode) | mean eval success (AUC) | final eval success "
@@ -146,15 +185,7 @@ def fig4(runs: dict[str, list[dict]], out: Path, eval_every: int = 5) -> dict:
             f"| {r['auc_mean_return']:.2f} | {fmt(r['eval_success_auc'], 2)} | {fmt(r['final_eval_success_mean'], 2)} "
             f"| {fmt(r['mann_whitney_p_vs_mge'], 3)} | {fmt(r['mann_whitney_p_eval_auc'], 4)} |"
         )
-    text = "\n".join(lines) + "\n"
-    atomic_write_text(out / "fig4.md",
-        "# Fig. 4 — learning speed\n\n![Fig. 4](fig4.png)\n\n" + text
-        + f"\n90 % by deterministic evaluation (every {eval_every} episodes, 10 fixed starts from the training range); "
-        "rolling: 10-episode window of training success (for MGE it includes the I = 10 MPC episodes). "
-        "p: one-sided Mann–Whitney U over runs — MGE needs fewer episodes; MGE has the higher mean evaluation "
-        "success.\n"
-    )
-    return {"rows": summary_rows, "markdown": text}
+    return "\n".join(lines) + "\n"
 
 
 # --- Table II ---------------------------------------------------------------------------------
@@ -224,10 +255,21 @@ def fig5(runs: dict[str, list[dict]], out: Path, force_limit: np.ndarray, method
     plt = _pyplot()
     results = runs.get(method, [])
     events = [e for r in results for e in r["lppr_events"]]
-    steps = sum(r["steps"] for r in results)
-    episodes = sum(len(r["returns"]) for r in results)
-    overload_steps = sum(int(np.sum(r["overloads"])) for r in results)
     lim = np.asarray(force_limit, dtype=float)
+    counts = _overload_counts(events, lim)
+    summary = _fig5_summary(method, results, events, lim, counts)
+    _write_csv(out / "fig5_summary.csv", [summary])
+    _write_csv(out / "fig5_events.csv", [_fig5_event_row(e) for e in events])
+    _plot_fig5(plt, events, lim, out / "fig5.png")
+    text = _fig5_table(summary, counts)
+    atomic_write_text(out / "fig5.md", f"# Fig. 5 — LPPR events of the {_label(method)} runs\n\n![Fig. 5](fig5.png)\n\n"
+                                 + text)
+    return {"summary": summary, "markdown": text}
+
+
+def _overload_counts(events: list[dict], lim: np.ndarray) -> dict[str, int]:
+    """How often each DOF and direction ("x+", "w−", ...) was over its limit before an LPPR event;
+    an event with several DOFs over counts for each."""
     counts = {}
     for e in events:
         before = np.asarray(e["before"]) / lim
@@ -235,13 +277,23 @@ def fig5(runs: dict[str, list[dict]], out: Path, force_limit: np.ndarray, method
             if abs(before[i]) > 1:
                 key = f"{dof}{'+' if before[i] > 0 else '−'}"
                 counts[key] = counts.get(key, 0) + 1
+    return counts
+
+
+def _fig5_summary(method: str, results: list[dict], events: list[dict], lim: np.ndarray,
+                  counts: dict[str, int]) -> dict:
+    """The one row of fig5_summary.csv: overload rate and the share of events LPPR resolved."""
+    steps = sum(r["steps"] for r in results)
+    overload_steps = sum(int(np.sum(r["overloads"])) for r in results)
+    # each share counts only the events it is defined for: ``next`` is None when a fresh start or the
+    # episode's end came before the next step (env.LPPREventLog)
     inside_one = [bool(e["inside_after_one"]) for e in events if e["inside_after_one"] is not None]
     with_next = [e for e in events if e["next"] is not None]
     inside_next = [bool(np.all(np.abs(np.asarray(e["next"])) <= lim)) for e in with_next]
-    summary = {
+    return {
         "method": _label(method),
         "runs": len(results),
-        "episodes": episodes,
+        "episodes": sum(len(r["returns"]) for r in results),
         "steps": steps,
         "overload_steps": overload_steps,
         "per_1000_steps": 1000.0 * overload_steps / steps if steps else float("nan"),
@@ -251,16 +303,19 @@ def fig5(runs: dict[str, list[dict]], out: Path, force_limit: np.ndarray, method
         "events_with_next_step": len(with_next),
         **{f"overloads_{k}": v for k, v in sorted(counts.items())},
     }
-    _write_csv(out / "fig5_summary.csv", [summary])
-    _write_csv(out / "fig5_events.csv", [
-        {"before_fx": e["before"][0], "before_fy": e["before"][1], "before_mw": e["before"][2],
-         "after_fx": e["after"][0], "after_fy": e["after"][1], "after_mw": e["after"][2],
-         "next_fx": None if e["next"] is None else e["next"][0],
-         "next_fy": None if e["next"] is None else e["next"][1],
-         "next_mw": None if e["next"] is None else e["next"][2], "rounds": e["rounds"]}
-        for e in events
-    ])
 
+
+def _fig5_event_row(e: dict) -> dict:
+    """One LPPR event as a row of fig5_events.csv (the next-step wrench empty when there was none)."""
+    return {"before_fx": e["before"][0], "before_fy": e["before"][1], "before_mw": e["before"][2],
+            "after_fx": e["after"][0], "after_fy": e["after"][1], "after_mw": e["after"][2],
+            "next_fx": None if e["next"] is None else e["next"][0],
+            "next_fy": None if e["next"] is None else e["next"][1],
+            "next_mw": None if e["next"] is None else e["next"][2], "rounds": e["rounds"]}
+
+
+def _plot_fig5(plt, events: list[dict], lim: np.ndarray, path: Path) -> None:
+    """fig5.png: every event as an arrow in wrench space, (a) overload → after LPPR, (b) → next step."""
     fig = plt.figure(figsize=(12, 5.5))
     for k, (title, start_key, end_key) in enumerate([("(a) LPPR: overload → recovered", "before", "after"),
                                                       ("(b) the next step", "after", "next")]):
@@ -276,23 +331,24 @@ def fig5(runs: dict[str, list[dict]], out: Path, force_limit: np.ndarray, method
         ax.set_zlabel("m_w [N·m]")
         ax.set_title(title)
     fig.tight_layout()
-    _save(fig, out / "fig5.png")
+    _save(fig, path)
+
+
+def _fig5_table(summary: dict, counts: dict[str, int]) -> str:
+    """The Markdown table of fig5.md (also returned by ``fig5``): ours beside the paper's."""
     paper = PAPER_LPPR
-    text = (
+    return (
         "| | ours | paper |\n|---|---|---|\n"
-        f"| overloads | {overload_steps} in {episodes} episodes ({summary['per_1000_steps']:.1f} per "
-        f"1000 steps) | {paper['overloads']} in {paper['episodes']} episodes |\n"
+        f"| overloads | {summary['overload_steps']} in {summary['episodes']} episodes "
+        f"({summary['per_1000_steps']:.1f} per 1000 steps) | {paper['overloads']} in {paper['episodes']} episodes |\n"
         f"| of them recovered by LPPR (the rest: a fresh start — the run's end, or "
-        f"{MAX_RECOVERIES} recoveries in a row) | {len(events)} | all |\n"
+        f"{MAX_RECOVERIES} recoveries in a row) | {summary['lppr_events']} | all |\n"
         f"| brought inside the limits in one step | {fmt(summary['recovered_in_one_step'], 3)} | all |\n"
         f"| stayed inside at the next step | {fmt(summary['inside_at_next_step'], 3)} "
-        f"(of {len(with_next)} with a next step) | all |\n"
+        f"(of {summary['events_with_next_step']} with a next step) | all |\n"
         f"| overloads per DOF and direction | {', '.join(f'{k}: {v}' for k, v in sorted(counts.items())) or '–'} "
         "| all but +y |\n"
     )
-    atomic_write_text(out / "fig5.md", f"# Fig. 5 — LPPR events of the {_label(method)} runs\n\n![Fig. 5](fig5.png)\n\n"
-                                 + text)
-    return {"summary": summary, "markdown": text}
 
 
 def _draw_box(ax, lim: np.ndarray) -> None:
