@@ -567,8 +567,8 @@ def test_second_learner_is_refused_while_one_is_active(server):
     first.reset(seed=0)
     t0 = time.monotonic()
     with pytest.raises(RobotBusyError, match="another learner"):
-        RemotePegInHoleEnv(server.url)
-    assert time.monotonic() - t0 < 2.0  # refused after the 0.5 s busy grace, not retried for connect_timeout
+        RemotePegInHoleEnv(server.url, busy_timeout=0)
+    assert time.monotonic() - t0 < 2.0  # refused after the 0.5 s busy grace, not retried (busy_timeout=0)
     raw = Raw(server.address)
     reply = raw.request({"type": "hello", "version": 1})
     assert reply["code"] == "busy" and reply["fatal"]

@@ -94,15 +94,7 @@ class PegInHoleEnv(gym.Env):
         self._last_info: dict = {}
 
     def _make_spaces(self) -> None:
-        """Action box of eq. (3) (normalized: [-1, 1]^6) and the unbounded 13-vector of eq. (8)
-        (with the measured tilt appended under TaskConfig.observe_tilt)."""
-        if self.normalized:
-            self.action_space = spaces.Box(-1.0, 1.0, shape=(ACT_DIM,), dtype=self.dtype)
-        else:
-            self.action_space = spaces.Box(
-                self.task.action_low.astype(self.dtype), self.task.action_high.astype(self.dtype), dtype=self.dtype
-            )
-        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(self.task.obs_dim,), dtype=self.dtype)
+        self.action_space, self.observation_space = make_spaces(self.task, self.normalized, self.dtype)
 
     # --- action conversion ------------------------------------------------------
     def encode_action(self, physical_action: np.ndarray) -> np.ndarray:
@@ -114,23 +106,7 @@ class PegInHoleEnv(gym.Env):
 
     def decode_action(self, action) -> tuple[np.ndarray, bool]:
         """Validate and clip an action of this env's space; return (physical action (6,), clipped?)."""
-        try:
-            action = np.asarray(action, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"action must be a numeric array of shape ({ACT_DIM},): {exc}") from None
-        if action.shape != (ACT_DIM,):
-            raise ValueError(f"action must have shape ({ACT_DIM},), got {action.shape}")
-        bad = ~np.isfinite(action)
-        if bad.any():
-            raise ValueError(f"action has non-finite entries: {[ACTION_NAMES[i] for i in np.flatnonzero(bad)]}")
-        low, high = self.action_space.low.astype(float), self.action_space.high.astype(float)
-        clipped_action = np.clip(action, low, high)
-        # float32 round-off of the bounds is not clipping
-        clipped = bool(np.any(np.abs(clipped_action - action) > 1e-6 * np.maximum(1.0, np.abs(high))))
-        physical = denormalize_action(clipped_action, self.task) if self.normalized else clipped_action
-        # exact physical bounds of eq. (3), whatever float32 did to the box
-        physical = np.clip(physical, self.task.action_low, self.task.action_high)
-        return physical, clipped
+        return decode_action(action, self.task, self.normalized, self.action_space)
 
     # --- geometry of the state ------------------------------------------------------
     def _tip_in_hole(self) -> tuple[float, float]:
@@ -346,6 +322,39 @@ class PegInHoleEnv(gym.Env):
         from vcskill.rendering import draw_frame
 
         return draw_frame(self.task, self.robot, self._last_info)
+
+
+# --- the env's spaces and action conversion, public for envs that get the task elsewhere (the robot bridge)
+def make_spaces(task: TaskConfig, normalized: bool, dtype) -> tuple[spaces.Box, spaces.Box]:
+    """(action space, observation space): the box of eq. (3) (normalized: [-1, 1]^6) and the
+    unbounded 13-vector of eq. (8) (with the measured tilt appended under TaskConfig.observe_tilt)."""
+    if normalized:
+        action_space = spaces.Box(-1.0, 1.0, shape=(ACT_DIM,), dtype=dtype)
+    else:
+        action_space = spaces.Box(task.action_low.astype(dtype), task.action_high.astype(dtype), dtype=dtype)
+    return action_space, spaces.Box(-np.inf, np.inf, shape=(task.obs_dim,), dtype=dtype)
+
+
+def decode_action(action, task: TaskConfig, normalized: bool, action_space: spaces.Box) -> tuple[np.ndarray, bool]:
+    """Validate and clip an action of ``action_space`` (from :func:`make_spaces`); return
+    (physical action (6,), clipped?)."""
+    try:
+        action = np.asarray(action, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"action must be a numeric array of shape ({ACT_DIM},): {exc}") from None
+    if action.shape != (ACT_DIM,):
+        raise ValueError(f"action must have shape ({ACT_DIM},), got {action.shape}")
+    bad = ~np.isfinite(action)
+    if bad.any():
+        raise ValueError(f"action has non-finite entries: {[ACTION_NAMES[i] for i in np.flatnonzero(bad)]}")
+    low, high = action_space.low.astype(float), action_space.high.astype(float)
+    clipped_action = np.clip(action, low, high)
+    # float32 round-off of the bounds is not clipping
+    clipped = bool(np.any(np.abs(clipped_action - action) > 1e-6 * np.maximum(1.0, np.abs(high))))
+    physical = denormalize_action(clipped_action, task) if normalized else clipped_action
+    # exact physical bounds of eq. (3), whatever float32 did to the box
+    physical = np.clip(physical, task.action_low, task.action_high)
+    return physical, clipped
 
 
 def start_height(task: TaskConfig, w: float) -> float:

@@ -2,8 +2,12 @@
 
 - :mod:`vcskill.bridge.protocol` — protocol version 1: line-delimited JSON over TCP, strict
   decoding, request validation, typed errors (the spec is ``docs/protocol.md``);
-- :mod:`vcskill.bridge.server` — :class:`SimServer`, the MuJoCo robot behind the protocol
-  (``vcskill serve-sim``): action limits, LPPR, watchdog, one learner, token;
+- :mod:`vcskill.bridge.backend` — :class:`RobotBackend`, what a robot controller implements;
+- :mod:`vcskill.bridge.server` — :class:`BridgeServer`, the transport in front of a backend
+  (framing, access, time limits, watchdog, holds; :mod:`~vcskill.bridge.access`,
+  :mod:`~vcskill.bridge.guard`), and :class:`SimServer`, the MuJoCo backend
+  (:mod:`~vcskill.bridge.sim`) behind it (``vcskill serve-sim``);
+- :mod:`vcskill.bridge.announce` — the task and limits the robot announces in its hello;
 - :mod:`vcskill.bridge.client` — :class:`RemotePegInHoleEnv`, the Gymnasium env that drives a robot
   over the protocol (``gymnasium.make("vcskill/PegInHole2D-v0", robot="tcp://host:port")``).
 
@@ -18,6 +22,7 @@ from vcskill.bridge.protocol import (
     RemoteValueError,
     RobotAuthError,
     RobotBusyError,
+    RobotChangedError,
     RobotConnectionError,
     RobotTimeoutError,
 )
@@ -30,18 +35,26 @@ __all__ = [
     "RemoteValueError",
     "RobotAuthError",
     "RobotBusyError",
+    "RobotChangedError",
     "RobotConnectionError",
     "RobotTimeoutError",
     "RemotePegInHoleEnv",
+    "BridgeServer",
+    "RobotBackend",
+    "RobotState",
     "SimServer",
 ]
 
 
 def __getattr__(name):  # the server and the client import MuJoCo and Gymnasium: load them on first use
-    if name == "SimServer":
-        from vcskill.bridge.server import SimServer
+    if name in ("SimServer", "BridgeServer"):
+        from vcskill.bridge import server
 
-        return SimServer
+        return getattr(server, name)
+    if name in ("RobotBackend", "RobotState"):
+        from vcskill.bridge import backend
+
+        return getattr(backend, name)
     if name == "RemotePegInHoleEnv":
         from vcskill.bridge.client import RemotePegInHoleEnv
 

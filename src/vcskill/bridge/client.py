@@ -8,17 +8,21 @@ class converts from and to the normalized spaces with the limits the robot annou
 
 Safety and failure behaviour: NaN/inf or wrongly shaped actions raise ``ValueError`` here and
 are never sent; out-of-range actions are clipped here and again on the robot. Every request has
-a reply deadline (``timeout``); connecting retries with exponential back-off for up to
-``connect_timeout`` seconds, and a lost connection is re-established (resuming the session) on
-the next ``reset``. A connection lost mid-episode cannot be resumed: the robot holds
-(x_d ← x) and ``step`` raises :class:`~vcskill.bridge.protocol.RobotConnectionError` until the
-next ``reset``.
+a reply deadline (``timeout``); connecting retries with exponential back-off for at most
+``connect_timeout`` seconds (``busy`` for at most ``busy_timeout``), and a lost connection is
+re-established (resuming the session) on the next ``reset``. A connection lost mid-episode
+cannot be resumed: ``step`` raises :class:`~vcskill.bridge.protocol.RobotConnectionError` until
+the next ``reset``. At every reconnect the robot's announced task, limits and ``on_overload`` are
+compared with the ones this env was built with: a robot that changed raises
+:class:`~vcskill.bridge.protocol.RobotChangedError` naming each difference (unless
+``accept_changed_robot``).
 """
 
 from __future__ import annotations
 
 import itertools
 import json
+import logging
 import math
 import os
 import socket
@@ -28,6 +32,7 @@ import gymnasium as gym
 import numpy as np
 
 from vcskill import __version__
+from vcskill.bridge.announce import LIMIT_FIELDS, robot_differences, task_from_hello
 from vcskill.bridge.protocol import (
     MAX_REPLY_BYTES,
     PROTOCOL_VERSION,
@@ -38,6 +43,8 @@ from vcskill.bridge.protocol import (
     LineTooLong,
     ProtocolError,
     RemoteError,
+    RobotBusyError,
+    RobotChangedError,
     RobotConnectionError,
     RobotTimeoutError,
     encode,
@@ -45,20 +52,23 @@ from vcskill.bridge.protocol import (
     parse_robot_url,
     remote_error,
 )
-from vcskill.env import ON_OVERLOAD_MODES, PegInHoleEnv
-from vcskill.task import OBS_DIM, TaskConfig
+from vcskill.env import ON_OVERLOAD_MODES, decode_action, make_spaces
+from vcskill.task import OBS_DIM, TaskConfig, normalize_action, normalize_obs
 
-_NOT_RETRIED = ("busy", "unauthorized", "version_mismatch")
+_NOT_RETRIED = ("unauthorized", "version_mismatch")
 
 
 class RemotePegInHoleEnv(gym.Env):
     """The peg-in-hole env of a robot at ``robot = "tcp://host:port"`` (see the module docstring).
 
     Arguments: ``token`` (default ``$VCSKILL_ROBOT_TOKEN``), ``timeout`` the reply deadline per
-    request [s], ``connect_timeout`` the total time spent (re)connecting with back-off [s],
+    request [s], ``connect_timeout`` the most time spent (re)connecting with back-off [s],
+    ``busy_timeout`` the most time spent retrying a robot that answers ``busy`` (another learner
+    holds it, e.g. a frozen one until the server's slot grace frees it) [s; 0: no retry],
     ``normalized`` as for the local env. ``task`` and ``on_overload`` are optional expectations:
     when given they must match what the robot announces (the robot decides them), else
-    ``ValueError``. Everything else about the task comes from the robot's hello.
+    ``ValueError``. ``accept_changed_robot``: adopt a robot that announces another task, limits
+    or mode at a reconnect instead of raising :class:`RobotChangedError`.
     """
 
     metadata = {"render_modes": [], "render_fps": 2}
@@ -70,18 +80,23 @@ class RemotePegInHoleEnv(gym.Env):
         token: str | None = None,
         timeout: float = 10.0,
         connect_timeout: float = 10.0,
+        busy_timeout: float = 15.0,
         normalized: bool = True,
         task: TaskConfig | None = None,
         on_overload: str | None = None,
+        accept_changed_robot: bool = False,
         render_mode: str | None = None,
     ):
         self._init_args = dict(robot=robot, timeout=timeout, connect_timeout=connect_timeout,
-                               normalized=normalized, task=task, on_overload=on_overload)
+                               busy_timeout=busy_timeout, normalized=normalized, task=task,
+                               on_overload=on_overload, accept_changed_robot=accept_changed_robot)
         self.host, self.port = parse_robot_url(robot)
         self.url = robot
         for name, value in (("timeout", timeout), ("connect_timeout", connect_timeout)):
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive number of seconds, got {value!r}")
+        if not (isinstance(busy_timeout, (int, float)) and math.isfinite(busy_timeout) and busy_timeout >= 0):
+            raise ValueError(f"busy_timeout must be a number of seconds >= 0, got {busy_timeout!r}")
         if render_mode is not None:
             raise ValueError("rendering is not available through the robot bridge (render_mode must be None)")
         if on_overload is not None and on_overload not in ON_OVERLOAD_MODES:
@@ -89,8 +104,11 @@ class RemotePegInHoleEnv(gym.Env):
         self.token = token if token is not None else os.environ.get(TOKEN_ENV_VAR) or None
         self.timeout = float(timeout)
         self.connect_timeout = float(connect_timeout)
+        self.busy_timeout = float(busy_timeout)
         self.normalized = bool(normalized)
+        self.accept_changed_robot = bool(accept_changed_robot)
         self.render_mode = None
+        self.dtype = np.dtype(np.float32)  # the same spaces as the local PegInHoleEnv (float32, as SB3 expects)
 
         self._sock: socket.socket | None = None
         self._reader: LineReader | None = None
@@ -98,6 +116,9 @@ class RemotePegInHoleEnv(gym.Env):
         self._ids = itertools.count(1)
         self._in_episode = False
         self._lost_mid_episode = False
+        self._lost_because = ""
+        self.task: TaskConfig | None = None  # set from the first hello, compared at every later one
+        self.on_overload: str | None = None
         self.hello: dict = {}
         """The robot's hello reply (limits, watchdog timeout, on_overload, task ...)."""
         self.last_round_trip_s = math.nan
@@ -108,23 +129,22 @@ class RemotePegInHoleEnv(gym.Env):
 
         self._connect()
         try:
-            self.task = self._task_from_hello(self.hello)
-            self.on_overload = self.hello.get("on_overload", "recover")
-            if task is not None:
-                _check_same_task(task, self.task, self.url)
-            if self.task.observe_tilt or (task is not None and task.observe_tilt):
-                raise ValueError("TaskConfig.observe_tilt: the bridge carries observation (8) only (protocol "
-                                 "version 1); train on the robot without the tilt input")
-            if on_overload is not None and on_overload != self.on_overload:
-                raise ValueError(f"the robot at {self.url} runs on_overload={self.on_overload!r}, you asked for "
-                                 f"{on_overload!r}; start the robot side with that mode")
+            self._check_expectations(task, on_overload)
         except Exception:
             self.close()  # free the robot's learner slot at once
             raise
 
-        # the same spaces as the local PegInHoleEnv (float32, as SB3 expects)
-        self.dtype = np.dtype(np.float32)
-        self._make_spaces()
+    def _check_expectations(self, task: TaskConfig | None, on_overload: str | None) -> None:
+        if task is not None:
+            differences = robot_differences(task, self.on_overload, self.task, self.on_overload, LIMIT_FIELDS)
+            if differences:
+                raise ValueError(f"the robot at {self.url} differs from the task you passed: {'; '.join(differences)}")
+        if self.task.observe_tilt or (task is not None and task.observe_tilt):
+            raise ValueError("TaskConfig.observe_tilt: the bridge carries observation (8) only (protocol "
+                             "version 1); train on the robot without the tilt input")
+        if on_overload is not None and on_overload != self.on_overload:
+            raise ValueError(f"the robot at {self.url} runs on_overload={self.on_overload!r}, you asked for "
+                             f"{on_overload!r}; start the robot side with that mode")
 
     # --- pickling (training checkpoints): a real robot's state cannot be saved, only how to reach it.
     # The token is not written to disk; an unpickled env reads it from $VCSKILL_ROBOT_TOKEN again.
@@ -134,9 +154,19 @@ class RemotePegInHoleEnv(gym.Env):
     def __setstate__(self, state: dict) -> None:
         self.__init__(**state["init_args"])
 
-    # the local env's action conversion, so that both clip and convert identically
-    encode_action = PegInHoleEnv.encode_action
-    decode_action = PegInHoleEnv.decode_action
+    # --- conversion, as the local env does it (vcskill.env's public helpers) --------------------
+    def encode_action(self, physical_action: np.ndarray) -> np.ndarray:
+        """A physical action (6,) in this env's action space (normalized or not)."""
+        physical_action = np.asarray(physical_action, dtype=float)
+        return (normalize_action(physical_action, self.task) if self.normalized else physical_action).astype(
+            self.dtype)
+
+    def decode_action(self, action) -> tuple[np.ndarray, bool]:
+        """Validate and clip an action of this env's space; return (physical action (6,), clipped?)."""
+        return decode_action(action, self.task, self.normalized, self.action_space)
+
+    def _emit(self, obs_physical: np.ndarray) -> np.ndarray:
+        return (normalize_obs(obs_physical, self.task) if self.normalized else obs_physical).astype(self.dtype)
 
     # --- gymnasium ----------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -157,8 +187,8 @@ class RemotePegInHoleEnv(gym.Env):
         physical, clipped = self.decode_action(action)
         if self._lost_mid_episode or (self._sock is None and self._in_episode):
             raise RobotConnectionError(
-                f"the connection to the robot at {self.url} was lost during the episode; the robot holds "
-                f"(x_d <- x). Call reset() to reconnect and start a new episode."
+                f"the connection to the robot at {self.url} was lost during the episode ({self._lost_because}). "
+                f"Call reset() to reconnect and start a new episode."
             )
         reply = self._request({"type": "step", "action": physical.tolist()}, retry=False)
         obs_physical = _vector(reply, "obs", OBS_DIM)
@@ -190,64 +220,48 @@ class RemotePegInHoleEnv(gym.Env):
         self._request({"type": "ping"}, retry=True)
         return self.last_round_trip_s
 
-    # --- conversion: the local env's, so both sides build spaces and observations identically ---
-    _make_spaces = PegInHoleEnv._make_spaces
-    _emit = PegInHoleEnv._emit
-
-    @staticmethod
-    def _task_from_hello(hello: dict) -> TaskConfig:
-        """The robot's TaskConfig: its ``task`` object if it sent one, else built from ``limits``."""
-        try:
-            if isinstance(hello.get("task"), dict):
-                known = {f for f in TaskConfig.__dataclass_fields__ if f != "extra"}
-                return TaskConfig.from_dict({k: v for k, v in hello["task"].items() if k in known})
-            limits = hello["limits"]
-            step, stiffness, force = (np.asarray(limits[k], dtype=float) for k in ("step", "stiffness", "force"))
-            if not (step.shape == stiffness.shape == force.shape == (3,)):
-                raise ValueError("limits must be three 3-vectors")
-            if step[0] != step[1] or stiffness[0] != stiffness[1] or force[0] != force[1]:
-                raise ValueError("vcskill needs equal x and y limits")
-            hole_depth_mm = float(hello.get("hole_depth", 0.036)) * 1e3
-            return TaskConfig(
-                max_step_xy_mm=step[0] * 1e3, max_step_w_deg=math.degrees(step[2]),
-                max_stiffness_xy_N_per_m=stiffness[0], max_stiffness_w_Nm_per_rad=stiffness[2],
-                force_limit_xy_N=force[0], torque_limit_Nm=force[2],
-                max_steps=int(hello.get("max_steps", 100)), hole_depth_mm=hole_depth_mm,
-                peg_length_mm=max(60.0, hole_depth_mm + 10.0),
-                success_depth_fraction=float(hello.get("success_depth_fraction", 0.98)),
-            )
-        except (KeyError, TypeError, ValueError) as exc:
-            raise ProtocolError("bad_request", f"the robot's hello has unusable limits/task: {exc}") from None
-
     # --- connection ------------------------------------------------------------------------------
     def _connect(self) -> None:
-        """Connect and say hello, retrying with exponential back-off until ``connect_timeout``."""
-        deadline = time.monotonic() + self.connect_timeout
+        """Connect and say hello, retrying with exponential back-off: a robot that cannot be
+        reached for at most ``connect_timeout``, one that answers ``busy`` for at most
+        ``busy_timeout`` (both counted from now, hard limits)."""
+        start = time.monotonic()
         delay, attempts, last_error = 0.05, 0, None
         while True:
             attempts += 1
+            busy = False
+            deadline = start + max(self.connect_timeout, self.busy_timeout if isinstance(last_error, RobotBusyError)
+                                   else 0.0)
             try:
                 self._open_and_greet(deadline)
                 return
             except RemoteError as exc:
                 self._drop()
-                if exc.code in _NOT_RETRIED:
+                if exc.code in _NOT_RETRIED or (exc.code == "busy" and self.busy_timeout == 0):
                     raise
-                last_error = exc
+                busy, last_error = exc.code == "busy", exc
+            except RobotChangedError:
+                raise
             except (OSError, BridgeError) as exc:
                 self._drop()
                 last_error = exc
-            if time.monotonic() + delay > deadline:
+            limit = start + (self.busy_timeout if busy else self.connect_timeout)
+            if time.monotonic() + delay >= limit:
                 break
             time.sleep(delay)
             delay = min(2 * delay, 1.0)
+        if isinstance(last_error, RobotBusyError):
+            raise last_error
         raise RobotConnectionError(
-            f"could not connect to the robot at {self.url} ({attempts} attempts over {self.connect_timeout:g} s): "
+            f"could not connect to the robot at {self.url} ({attempts} attempts in "
+            f"{time.monotonic() - start:.2f} s, connect_timeout {self.connect_timeout:g} s): "
             f"{last_error}. Is `vcskill serve-sim` (or the robot's server) running there?"
         ) from last_error
 
     def _open_and_greet(self, deadline: float) -> None:
-        remaining = max(0.01, deadline - time.monotonic())
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            raise RobotTimeoutError(f"no time left to connect to the robot at {self.url}")
         sock = socket.create_connection((self.host, self.port), timeout=min(remaining, self.timeout))
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self._sock, self._reader = sock, LineReader(sock, MAX_REPLY_BYTES)
@@ -256,13 +270,29 @@ class RemotePegInHoleEnv(gym.Env):
             hello["token"] = self.token
         if self._session is not None:
             hello["session"] = self._session
-        reply = self._exchange(hello)
+        reply = self._exchange(hello, deadline)
         if reply.get("type") != "hello" or reply.get("version") != PROTOCOL_VERSION:
             raise self._bad_reply(f"expected a hello reply of version {PROTOCOL_VERSION}")
         if reply.get("units", "SI") != "SI":
             raise self._bad_reply(f"units {reply.get('units')!r} are not supported (only SI)")
-        self.hello = reply
-        self._session = reply.get("session") if isinstance(reply.get("session"), str) else None
+        self._adopt(reply)
+
+    def _adopt(self, hello: dict) -> None:
+        """Take the robot's announcement: the first one builds the task and the spaces; a later
+        one must announce the same robot (or ``accept_changed_robot``)."""
+        task, mode = task_from_hello(hello), str(hello.get("on_overload", "recover"))
+        if self.task is not None:
+            differences = robot_differences(self.task, self.on_overload, task, mode)
+            if differences and not self.accept_changed_robot:
+                self.close()  # free the slot: this learner must not drive that robot
+                raise RobotChangedError(self.url, differences)
+            if differences:
+                logging.getLogger("vcskill.bridge").warning("the robot at %s changed, adopted: %s", self.url,
+                                                            "; ".join(differences))
+        self.task, self.on_overload = task, mode
+        self.action_space, self.observation_space = make_spaces(task, self.normalized, self.dtype)
+        self.hello = hello
+        self._session = hello.get("session") if isinstance(hello.get("session"), str) else None
 
     def _drop(self) -> None:
         if self._sock is not None:
@@ -282,34 +312,42 @@ class RemotePegInHoleEnv(gym.Env):
                 return self._exchange(dict(message))
             except RobotTimeoutError:
                 self._drop()
-                self._lost_mid_episode = self._in_episode
+                self._lost(f"the robot did not answer within {self.timeout:g} s: the server may be frozen "
+                           f"and cannot be assumed to have held the robot (its watchdog holds it if it runs)")
                 raise
-            except RobotConnectionError:
+            except RobotConnectionError as exc:
                 self._drop()
                 if retry and attempt == 0:
                     continue
-                self._lost_mid_episode = self._in_episode
+                self._lost(str(exc))
                 raise
         raise AssertionError("unreachable")
 
-    def _exchange(self, message: dict) -> dict:
-        """One request/reply on the open socket; raises typed errors."""
+    def _lost(self, why: str) -> None:
+        if self._in_episode:
+            self._lost_mid_episode = True
+            self._lost_because = why
+
+    def _exchange(self, message: dict, deadline: float | None = None) -> dict:
+        """One request/reply on the open socket within ``timeout`` (and ``deadline``); typed errors."""
         message_id = next(self._ids)
         message["id"] = message_id
         data = encode(message)
         t0 = time.perf_counter()
-        deadline = time.monotonic() + self.timeout
+        deadline = min(time.monotonic() + self.timeout, math.inf if deadline is None else deadline)
         try:
-            self._sock.settimeout(self.timeout)
+            self._sock.settimeout(max(1e-3, deadline - time.monotonic()))
             self._sock.sendall(data)
             line = self._reader.read_line(deadline)
         except TimeoutError:
             raise RobotTimeoutError(
-                f"the robot at {self.url} did not answer {message['type']!r} within {self.timeout:g} s"
+                f"the robot at {self.url} did not answer {message['type']!r} in time"
             ) from None
         except (OSError, ConnectionClosed) as exc:
-            raise RobotConnectionError(f"connection to the robot at {self.url} lost during "
-                                       f"{message['type']!r}: {exc}") from None
+            raise RobotConnectionError(
+                f"connection to the robot at {self.url} lost during {message['type']!r} ({exc}) without a "
+                f"message from the server: if it is alive it holds the robot (x_d <- x); if it died, "
+                f"it cannot have — check the robot") from None
         except LineTooLong as exc:
             self._drop()
             raise self._bad_reply(str(exc)) from None
@@ -324,16 +362,7 @@ class RemotePegInHoleEnv(gym.Env):
             self._drop()
             raise self._bad_reply("not an object")
         if reply.get("type") == "error":
-            code, text = str(reply.get("code")), str(reply.get("message", ""))
-            if reply.get("id") is None and reply.get("fatal", True):
-                # unsolicited (e.g. the server's idle timeout) before it closed: the connection is gone
-                self._drop()
-                raise RobotConnectionError(f"the robot at {self.url} closed the connection ({code}: {text})")
-            if reply.get("fatal", True):
-                self._drop()
-                if self._in_episode:
-                    self._lost_mid_episode = True
-            raise remote_error(code, text, self.url)
+            self._raise_error_reply(reply)
         if reply.get("id") != message_id:
             self._drop()
             raise self._bad_reply(f"reply id {reply.get('id')!r} does not answer request {message_id}")
@@ -341,6 +370,18 @@ class RemotePegInHoleEnv(gym.Env):
         if isinstance(elapsed, (int, float)) and not isinstance(elapsed, bool):
             self.last_server_s = float(elapsed)
         return reply
+
+    def _raise_error_reply(self, reply: dict):
+        code, text = str(reply.get("code")), str(reply.get("message", ""))
+        if reply.get("id") is None and reply.get("fatal", True):
+            # unsolicited (e.g. the server's idle timeout) before it closed: the connection is gone
+            self._drop()
+            raise RobotConnectionError(f"the robot at {self.url} closed the connection ({code}: {text}); "
+                                       f"the server holds the robot (x_d <- x) when it closes a learner")
+        if reply.get("fatal", True):
+            self._drop()
+            self._lost(f"the robot answered {code}: {text}")
+        raise remote_error(code, text, self.url)
 
     def _bad_reply(self, why: str) -> ProtocolError:
         self._drop()
@@ -374,17 +415,3 @@ def _jsonable_options(options: dict | None) -> dict:
         else:
             raise ValueError(f"reset option {key!r} must be a number or a boolean, got {value!r}")
     return out
-
-
-def _check_same_task(expected: TaskConfig, actual: TaskConfig, url: str) -> None:
-    checks = {"force_limit": (expected.force_limit, actual.force_limit),
-              "step_limit": (expected.step_limit, actual.step_limit),
-              "stiffness_limit": (expected.stiffness_limit, actual.stiffness_limit)}
-    for name, (mine, theirs) in checks.items():
-        if not np.allclose(mine, theirs, rtol=1e-9, atol=0):
-            raise ValueError(
-                f"the robot at {url} has {name} {theirs.tolist()}, the task you passed has {mine.tolist()}"
-            )
-    if expected.max_steps != actual.max_steps:
-        raise ValueError(f"the robot at {url} has max_steps {actual.max_steps}, the task you passed has "
-                         f"{expected.max_steps}")

@@ -44,7 +44,7 @@ ERRORS: dict[str, tuple[bool, str]] = {
     "bad_json": (False, "the line is not UTF-8 JSON, has a duplicate key, or a non-finite number"),
     "bad_request": (False, "valid JSON but not a valid request (not an object, unknown type, bad field, "
                            "or hello twice)"),
-    "too_large": (True, "the line exceeds max_message_bytes"),
+    "too_large": (True, "the line exceeds max_message_bytes (before hello: more than max_hello_bytes sent)"),
     "handshake_required": (False, "a request other than hello or bye before a successful hello"),
     "version_mismatch": (True, "the server does not speak the requested protocol version"),
     "unauthorized": (True, "missing or wrong token"),
@@ -106,6 +106,19 @@ class RobotConnectionError(BridgeError, ConnectionError):
 
 class RobotTimeoutError(BridgeError, TimeoutError):
     """The robot did not answer in time."""
+
+
+class RobotChangedError(BridgeError, ValueError):
+    """The robot announced other task, limits or ``on_overload`` than the env was built with;
+    ``differences`` lists them as ``"name: before -> now"``."""
+
+    def __init__(self, url: str, differences: list[str]):
+        super().__init__(
+            f"the robot at {url} changed since this env was built ({len(differences)} differences: "
+            + "; ".join(differences) + "). Its normalization and limits would no longer match the learner's: "
+            "build a new env, or pass accept_changed_robot=True to adopt the new robot"
+        )
+        self.differences = list(differences)
 
 
 def remote_error(code: str, message: str, url: str = "") -> RemoteError:
