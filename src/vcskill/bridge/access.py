@@ -110,3 +110,30 @@ def eviction_victim(pending: list, budget: int):
     per_host = Counter(c.host for c in pending)
     most = max(per_host.values())
     return min((c for c in pending if per_host[c.host] == most), key=lambda c: c.opened)
+
+
+class FailedPeers:
+    """Hosts whose connections keep overrunning the budget of bytes before hello. Beyond ``limit`` such ends
+    within ``window_s``, :meth:`refused` is true for the host until the window moves on: the server
+    then closes its new connections at once, before any thread or parsing, so a peer that
+    reconnects in a loop costs one accept each and cannot slow the learner's loop."""
+
+    def __init__(self, limit: int, window_s: float = 1.0):
+        self.limit, self.window_s = limit, window_s
+        self._lock = threading.Lock()
+        self._ends: dict[str, list[float]] = {}
+
+    def failed(self, host: str) -> None:
+        now = time.monotonic()
+        with self._lock:
+            ends = [t for t in self._ends.get(host, ()) if now - t < self.window_s][-self.limit:]
+            ends.append(now)
+            self._ends[host] = ends
+            if len(self._ends) > 4096:  # many hosts: forget the quiet ones
+                self._ends = {h: e for h, e in self._ends.items() if now - e[-1] < self.window_s}
+
+    def refused(self, host: str) -> bool:
+        now = time.monotonic()
+        with self._lock:
+            ends = self._ends.get(host)
+            return ends is not None and len(ends) >= self.limit and now - ends[-self.limit] < self.window_s

@@ -450,7 +450,8 @@ class LineReader:
     def fill(self, timeout: float | None) -> None:
         """Receive once (waiting at most ``timeout`` s); ConnectionClosed at EOF."""
         self.sock.settimeout(timeout)
-        chunk = self.sock.recv(65536)
+        # the buffer holds only an unfinished line here: never take in more than the limit needs to refuse it
+        chunk = self.sock.recv(max(1, min(65536, self.limit + 1 - len(self.buffer))))
         if not chunk:
             raise ConnectionClosed(len(self.buffer))
         self.buffer += chunk

@@ -28,7 +28,14 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-from vcskill.bridge.access import RateLimitedWarnings, check_token, eviction_victim, secrets_match, token_refusal
+from vcskill.bridge.access import (
+    FailedPeers,
+    RateLimitedWarnings,
+    check_token,
+    eviction_victim,
+    secrets_match,
+    token_refusal,
+)
 from vcskill.bridge.announce import announce
 from vcskill.bridge.backend import RobotBackend, check_backend
 from vcskill.bridge.guard import RobotGuard
@@ -87,6 +94,9 @@ class TransportConfig:
     max_message_bytes: int = MAX_MESSAGE_BYTES
     max_hello_bytes: int = 4096
     """What a connection may send before a successful hello (all its lines together)."""
+    max_failed_per_s: int = 20
+    """A host whose connections overran ``max_hello_bytes`` this many times in the last second has
+    its new connections closed on arrival (no thread, nothing parsed) until its rate drops."""
     max_connections: int = 8
 
     def __post_init__(self):
@@ -101,6 +111,8 @@ class TransportConfig:
         if not (isinstance(self.max_hello_bytes, int) and 256 <= self.max_hello_bytes <= self.max_message_bytes):
             raise ValueError(f"max_hello_bytes must be an integer in [256, max_message_bytes], "
                              f"got {self.max_hello_bytes!r}")
+        if not (isinstance(self.max_failed_per_s, int) and self.max_failed_per_s >= 1):
+            raise ValueError(f"max_failed_per_s must be an integer >= 1, got {self.max_failed_per_s!r}")
         if not (isinstance(self.max_connections, int) and 2 <= self.max_connections <= 1024):
             raise ValueError(f"max_connections must be an integer in [2, 1024] (the learner plus at least one "
                              f"connection saying hello), got {self.max_connections!r}")
@@ -149,7 +161,10 @@ class BridgeServer:
         self.connections_served = 0
         self.evictions = 0
         """Connections closed to make room for newer ones under the unauthenticated budget."""
+        self.refused_connections = 0
+        """Connections closed on arrival because their host keeps failing to say hello."""
         self._refusals = RateLimitedWarnings()
+        self._failed_peers = FailedPeers(self.config.max_failed_per_s)
 
     def __getattr__(self, name):  # the limits read as attributes (server.timeout, server.max_connections ...)
         config = self.__dict__.get("config")
@@ -275,6 +290,13 @@ class BridgeServer:
                     break
                 time.sleep(0.05)
                 continue
+            if self._failed_peers.refused(_peer_host(peer)):
+                self.refused_connections += 1
+                self._refusals.warning("closing a connection from %s on arrival: its host sent more than %d "
+                                       "bytes without hello %d times in 1 s", _peer_name(peer),
+                                       self.config.max_hello_bytes, self.config.max_failed_per_s)
+                sock.close()
+                continue
             try:
                 sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
                 sock.setsockopt(socket.SOL_SOCKET, socket.SO_KEEPALIVE, 1)
@@ -352,7 +374,9 @@ class BridgeServer:
             try:
                 line = conn.reader.pop_line()
             except LineTooLong as exc:
-                return self._fatal(conn, "too_large", self._too_large(conn, str(exc)))
+                if not conn.greeted:
+                    return self._over_budget(conn, str(exc))
+                return self._fatal(conn, "too_large", f"{exc} (max_message_bytes = {self.config.max_message_bytes})")
             now = time.monotonic()
             if line is None:
                 partial_since = (partial_since or now) if conn.reader.pending() else None
@@ -369,7 +393,7 @@ class BridgeServer:
             if not conn.greeted:  # what a peer without hello may make the server parse is budgeted
                 conn.unauthenticated_bytes += len(line) + 1
                 if conn.unauthenticated_bytes > self.config.max_hello_bytes:
-                    return self._fatal(conn, "too_large", self._too_large(conn, "too many bytes"))
+                    return self._over_budget(conn, "too many bytes")
             reply, close = self._handle(conn, line)
             if reply.get("type") == "error":
                 self._count(reply["code"])
@@ -384,10 +408,11 @@ class BridgeServer:
                                    "the server is stopping" if stopping else
                                    f"the reply could not be delivered within {self.config.message_timeout:g} s")
 
-    def _too_large(self, conn: _Connection, why: str) -> str:
-        if conn.greeted:
-            return f"{why} (max_message_bytes = {self.config.max_message_bytes})"
-        return f"{why}: at most {self.config.max_hello_bytes} bytes before a successful hello"
+    def _over_budget(self, conn: _Connection, why: str) -> None:
+        """A connection without hello sent more than it may make the server parse: closed, and
+        its host counted, so that one reconnecting in a loop is refused on arrival."""
+        self._failed_peers.failed(conn.host)
+        self._fatal(conn, "too_large", f"{why}: at most {self.config.max_hello_bytes} bytes before a successful hello")
 
     def _time_limit_expired(self, conn: _Connection, now: float, last_line: float,
                             partial_since: float | None) -> str | None:
@@ -532,8 +557,10 @@ class BridgeServer:
 
     def _close(self, conn: _Connection) -> None:
         # a peer that never said hello gets no long drain (it may be the one flooding), nor does any when stopping
-        _close_gracefully(conn.sock, linger_s=0.2 if self._stop.is_set() else 0.5,
-                          max_bytes=(4 << 20) if conn.greeted else 65536)
+        if conn.greeted:
+            _close_gracefully(conn.sock, linger_s=0.2 if self._stop.is_set() else 0.5)
+        else:
+            _close_gracefully(conn.sock, linger_s=0.1, max_bytes=self.config.max_hello_bytes)
 
     def _send(self, conn: _Connection, reply: dict, within_s: float) -> bool:
         """Deliver one reply line within ``within_s``; False when it could not be (the server

@@ -12,7 +12,8 @@ out of the process list); the learner then passes the same token. The token auth
 does not encrypt: outside a trusted network, tunnel the port (e.g. ssh -L).
 
 SIGTERM (a service manager's stop) and SIGINT (Ctrl-C) both stop it cleanly: the robot holds
-(x_d <- x), a connected learner gets `shutting_down`, the exit status is 0.
+(x_d <- x), a connected learner gets `shutting_down` (where its socket accepts it), the process
+exits with status 0 within about a second, even when a learner has stopped reading.
 """
 
 from __future__ import annotations
@@ -44,6 +45,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f"(default {DEFAULT_WATCHDOG_S:g})")
     parser.add_argument("--idle-timeout", type=float, default=300.0,
                         help="close a learner's connection after this many seconds without a request (default 300)")
+    parser.add_argument("--slot-grace", type=float, default=10.0,
+                        help="a learner that sends nothing this many seconds while the robot holds loses its slot, "
+                             "so a frozen learner cannot block the robot (default 10)")
     parser.add_argument("--handshake-timeout", type=float, default=2.0,
                         help="close a connection that has not said hello after this many seconds (default 2)")
     parser.add_argument("--max-connections", type=int, default=8,
@@ -56,6 +60,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="TOML file of TaskConfig fields (geometry, limits, friction ...); default: the paper's")
     parser.add_argument("--max-message-bytes", type=int, default=MAX_MESSAGE_BYTES,
                         help=f"longest accepted request line (default {MAX_MESSAGE_BYTES})")
+    parser.add_argument("--max-hello-bytes", type=int, default=4096,
+                        help="bytes a connection may send before a successful hello (default 4096)")
     parser.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"],
                         help="logging verbosity (default INFO)")
 
@@ -91,7 +97,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         server = SimServer(
             host=args.host, port=args.port, token=token, timeout=args.timeout, idle_timeout=args.idle_timeout,
-            handshake_timeout=args.handshake_timeout, max_message_bytes=args.max_message_bytes,
+            slot_grace=args.slot_grace, handshake_timeout=args.handshake_timeout,
+            max_message_bytes=args.max_message_bytes, max_hello_bytes=args.max_hello_bytes,
             max_connections=args.max_connections, task=load_task(args.task), on_overload=args.on_overload,
         )
     except ValueError as exc:  # refused options (a non-loopback bind without a strong token, a bad task)

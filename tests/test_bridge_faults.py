@@ -1,0 +1,322 @@
+"""The robot bridge under faults (issue 22), over real loopback sockets: a robot whose hold, step
+or reset raises, a robot that changed between two connections, a learner that froze, a stop with
+a peer that does not read, and the small items (connect_timeout, lost-connection wording, the
+spec's Δw limit)."""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import re
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from test_bridge import Raw, _reference_equals_pose, wait_until
+from vcskill.bridge.client import RemotePegInHoleEnv
+from vcskill.bridge.protocol import RemoteError, RobotChangedError, RobotConnectionError
+from vcskill.bridge.server import SimServer
+from vcskill.task import TaskConfig
+
+PUSH = [0.0, -1e-3, 0.0, 1000.0, 2000.0, 5.0]
+DOCS = Path(__file__).resolve().parents[1] / "docs" / "protocol.md"
+
+
+@pytest.fixture
+def server():
+    with SimServer(port=0) as s:
+        yield s
+
+
+class Failing:
+    """Wraps a bound method: raises ``RuntimeError(message)`` on the next ``times`` calls, then calls
+    through. Counts the calls."""
+
+    def __init__(self, method, times: int, message: str):
+        self.method, self.times, self.message, self.calls = method, times, message, 0
+
+    def __call__(self, *args, **kwargs):
+        self.calls += 1
+        if self.times > 0:
+            self.times -= 1
+            raise RuntimeError(self.message)
+        return self.method(*args, **kwargs)
+
+
+def loaded_episode(raw: Raw) -> None:
+    """Reset to a tilted start and push until the spring pulls (reference ≠ pose)."""
+    assert raw.request({"type": "reset", "options": {"angle_deg": 3.0, "offset_mm": 0.3}})["type"] == "reset"
+    for _ in range(10):
+        reply = raw.request({"type": "step", "action": PUSH})
+        if max(abs(f) for f in reply["info"]["wrench"][:2]) > 1.0:
+            return
+    raise AssertionError("no contact force")
+
+
+def trains(url: str) -> None:
+    """A new learner gets the slot and runs an episode's first steps."""
+    env = RemotePegInHoleEnv(url, busy_timeout=0)
+    env.reset(seed=1)
+    for _ in range(3):
+        env.step(env.action_space.sample())
+    env.close()
+
+
+# --- 1. a backend that raises --------------------------------------------------------------------
+def test_watchdog_survives_a_hold_that_raises_once(caplog):
+    """Old code: the exception kills the watchdog thread; the robot stays armed and the next
+    episode has no watchdog."""
+    with SimServer(port=0, timeout=0.3) as server:
+        robot = server.env.robot
+        robot.hold = Failing(robot.hold, 1, "fieldbus lost")
+        raw = Raw(server.address)
+        raw.hello()
+        with caplog.at_level(logging.WARNING, logger="vcskill.bridge"):
+            loaded_episode(raw)
+            assert wait_until(lambda: _reference_equals_pose(server), 2.0) is not None  # held all the same
+        assert robot.hold.calls == 2  # the failed attempt, then the retry
+        assert "fieldbus lost" in caplog.text  # logged with the backend's message
+        assert not server.armed
+        # the watchdog is alive: the next episode is watched too
+        loaded_episode(raw)
+        assert not _reference_equals_pose(server)
+        assert wait_until(lambda: _reference_equals_pose(server), 2.0) is not None
+        assert [h["reason"] for h in server.holds][-1] == "watchdog"
+        raw.close()
+
+
+def test_a_hold_that_keeps_failing_refuses_commands_until_a_reset_succeeds(caplog):
+    with SimServer(port=0, timeout=0.3) as server:
+        robot = server.env.robot
+        raw = Raw(server.address)
+        raw.hello()
+        loaded_episode(raw)
+        robot.hold = Failing(robot.hold, 4, "e-stop pressed")  # every immediate attempt, and one retry
+        with caplog.at_level(logging.WARNING, logger="vcskill.bridge"):
+            assert wait_until(lambda: robot.hold.calls >= 3, 2.0) is not None
+            pong = raw.request({"type": "ping"})
+            assert "e-stop pressed" in pong.get("robot_error", ""), pong
+            reply = raw.request({"type": "step", "action": PUSH})
+            assert reply["code"] == "robot_error" and "could not be held" in reply["message"], reply
+            # the watchdog keeps retrying the hold until it works
+            assert wait_until(lambda: _reference_equals_pose(server), 3.0) is not None
+        assert "ROBOT NOT HELD" in caplog.text
+        assert server.holds[-1]["reason"] == "retry" and server.holds[-1]["ok"]
+        assert raw.request({"type": "reset", "seed": 0})["type"] == "reset"  # a reset clears the fault
+        assert raw.request({"type": "step", "action": PUSH})["type"] == "step"
+        raw.close()
+
+
+def test_a_hold_that_raises_on_disconnect_frees_the_slot():
+    """Old code: the exception escapes the slot release; every later hello gets busy and the
+    connection object leaks."""
+    with SimServer(port=0, timeout=5.0) as server:
+        robot = server.env.robot
+        raw = Raw(server.address)
+        raw.hello()
+        loaded_episode(raw)
+        robot.hold = Failing(robot.hold, 1, "controller busy")
+        raw.sock.close()  # abrupt: the server holds on the disconnect
+        assert wait_until(lambda: not server.has_learner and not server._connections, 2.0) is not None
+        assert _reference_equals_pose(server)
+        trains(server.url)
+
+
+@pytest.mark.parametrize("method", ["step", "reset"])
+def test_a_step_or_reset_that_raises_holds_reports_and_the_next_learner_trains(method, caplog):
+    with SimServer(port=0) as server:
+        env = RemotePegInHoleEnv(server.url, normalized=False, busy_timeout=0)
+        env.reset(options={"angle_deg": 3.0, "offset_mm": 0.3})
+        for _ in range(4):
+            env.step(np.array(PUSH))
+        setattr(server.env, method, Failing(getattr(server.env, method), 1, f"{method}: servo fault"))
+        robot = server.env.robot
+        robot.hold = Failing(robot.hold, 1, "hold: servo fault")  # and the hold after it fails once too
+        with caplog.at_level(logging.ERROR, logger="vcskill.bridge"), pytest.raises(RemoteError) as info:
+            env.step(np.array(PUSH)) if method == "step" else env.reset()
+        assert info.value.code == "robot_error" and f"{method}: servo fault" in info.value.message
+        assert f"{method}: servo fault" in caplog.text and "hold: servo fault" in caplog.text
+        assert _reference_equals_pose(server) and not server.armed
+        env.reset(seed=0)  # the same learner goes on
+        env.step(np.array(PUSH))
+        env.close()
+        trains(server.url)  # and the slot was freed for the next one
+
+
+# --- 2. a robot that changed ---------------------------------------------------------------------
+def test_a_restarted_robot_with_other_limits_is_refused_naming_each_difference():
+    with SimServer(port=0) as first:
+        port = first.address[1]
+        env = RemotePegInHoleEnv(first.url)
+        env.reset(seed=0)
+        env.step(np.ones(6, dtype=np.float32))
+        env.close()
+        adopting = RemotePegInHoleEnv(first.url, accept_changed_robot=True)
+        adopting.reset(seed=0)
+        adopting.close()
+    other = TaskConfig(max_step_xy_mm=0.5, force_limit_xy_N=20.0)
+    with SimServer(port=port, task=other, on_overload="continue"):
+        with pytest.raises(RobotChangedError) as info:
+            env.reset(seed=0)  # old code: accepted silently, every full-scale action clipped
+        message = str(info.value)
+        for name in ("max_step_xy_mm: 1.0 -> 0.5", "force_limit_xy_N: 40.0 -> 20.0",
+                     "on_overload: 'recover' -> 'continue'"):
+            assert name in message, message
+        assert len(info.value.differences) == 3, info.value.differences
+        assert env.task.max_step_xy_mm == 1.0  # nothing adopted
+        # the explicit option adopts the new robot: its limits normalize the actions from now on
+        adopting.reset(seed=0)
+        assert adopting.task.max_step_xy_mm == 0.5 and adopting.on_overload == "continue"
+        _, _, _, _, info_step = adopting.step(np.array([0, -1, 0, 1, 1, 1], dtype=np.float32))
+        assert not info_step["clipped"]
+        adopting.close()
+
+
+# --- 3. a learner that froze ---------------------------------------------------------------------
+FROZEN_LEARNER = r"""
+import json, socket, sys, time
+sock = socket.create_connection(("127.0.0.1", int(sys.argv[1])))
+f = sock.makefile("rwb")
+for message in ({"type": "hello", "version": 1}, {"type": "reset", "seed": 0},
+                {"type": "step", "action": [0.0, -0.001, 0.0, 1000.0, 2000.0, 5.0]}):
+    f.write(json.dumps(message).encode() + b"\n"); f.flush()
+    json.loads(f.readline())
+print("ready", flush=True)
+time.sleep(60)
+"""
+
+
+def test_a_sigstopped_learner_loses_its_slot_after_the_grace():
+    grace = 1.0
+    with SimServer(port=0, timeout=0.3, slot_grace=grace) as server:
+        learner = subprocess.Popen([sys.executable, "-c", FROZEN_LEARNER, str(server.address[1])],
+                                   stdout=subprocess.PIPE, text=True)
+        try:
+            assert learner.stdout.readline().strip() == "ready"
+            learner.send_signal(19)  # SIGSTOP: no FIN, the socket stays open
+            t_frozen = time.monotonic()
+            env = RemotePegInHoleEnv(server.url, busy_timeout=grace + 3.0)  # old code: busy for 300 s
+            waited = time.monotonic() - t_frozen
+            assert env.hello["slot_grace_s"] == grace
+            assert waited <= grace + 0.5, waited
+            assert [h["reason"] for h in server.holds] == ["watchdog"]  # held at 0.3 s, slot freed at the grace
+            env.reset(seed=0)
+            env.step(np.zeros(6, dtype=np.float32))
+            env.close()
+        finally:
+            learner.kill()
+            learner.wait()
+
+
+def test_the_client_retries_busy_for_a_bounded_time():
+    with SimServer(port=0) as server:
+        first = RemotePegInHoleEnv(server.url)
+        first.reset(seed=0)
+        t0 = time.monotonic()
+        threading.Timer(0.8, first.close).start()
+        second = RemotePegInHoleEnv(server.url, busy_timeout=5.0)  # gets the slot once the first leaves
+        assert 0.8 <= time.monotonic() - t0 < 2.5
+        second.reset(seed=0)
+        t0 = time.monotonic()
+        with pytest.raises(RemoteError, match="another learner"):
+            RemotePegInHoleEnv(server.url, busy_timeout=1.0)
+        assert 1.0 <= time.monotonic() - t0 < 2.0
+        second.close()
+
+
+# --- 4. SIGTERM with a peer that does not read -------------------------------------------------
+def test_sigterm_with_a_peer_that_does_not_read_exits_within_the_bound():
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "vcskill.cli", "serve-sim", "--port", "0", "--log-level", "INFO"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        port = int(re.search(r"tcp://127\.0\.0\.1:(\d+)", proc.stdout.readline()).group(1))
+        stuck = Raw(("127.0.0.1", port))
+        stuck.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        stuck.hello()
+        loaded_episode(stuck)
+        step = (b'{"type":"step","action":[0.0,0.0,0.0,1000.0,2000.0,5.0]}\n')
+        stuck.sock.setblocking(False)
+        sent = 0
+        for _ in range(100):  # 5000 steps pipelined, never read: the server's replies fill both buffers
+            try:
+                sent += stuck.sock.send(step * 50)
+            except BlockingIOError:
+                break
+        time.sleep(0.5)  # the server is now blocked sending
+        watcher = Raw(("127.0.0.1", port))  # an idle connection that reads
+        t0 = time.monotonic()
+        proc.terminate()
+        reply = watcher.read()
+        assert reply is not None and reply["code"] == "shutting_down", reply
+        assert time.monotonic() - t0 < 0.3
+        assert proc.wait(timeout=10) == 0
+        exited = time.monotonic() - t0
+        assert exited < 1.5, exited  # old code: 3-5 s (the stuck send ran into the 5 s message timeout)
+        assert "robot held (x_d <- x): shutdown" in proc.stderr.read()
+        # what the stuck peer gets: complete replies in order, then shutting_down or one cut line
+        stuck.sock.setblocking(True)
+        stuck.sock.settimeout(2.0)
+        data = b""
+        while chunk := stuck.sock.recv(1 << 20):
+            data += chunk
+        *lines, last = data.split(b"\n")
+        replies = [json.loads(line) for line in lines]  # every complete line is a whole reply
+        assert [r["id"] for r in replies[1:-1]] == [None] * (len(replies) - 2)
+        assert all(r["type"] == "step" or r["code"] in ("no_episode", "shutting_down") for r in replies)
+        if last == b"":  # no cut line: the socket took the shutting_down
+            assert replies[-1]["code"] == "shutting_down", replies[-1]
+        watcher.close()
+        stuck.close()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+# --- 6. the small items --------------------------------------------------------------------------
+def test_connect_timeout_is_a_hard_limit_against_a_frozen_server():
+    frozen = socket.create_server(("127.0.0.1", 0))  # the kernel accepts; nobody ever answers
+    try:
+        url = f"tcp://127.0.0.1:{frozen.getsockname()[1]}"
+        t0 = time.monotonic()
+        with pytest.raises(RobotConnectionError) as info:
+            RemotePegInHoleEnv(url, connect_timeout=0.5, timeout=5.0)
+        elapsed = time.monotonic() - t0
+        assert elapsed < 0.7, elapsed  # old code: the hello waited the full reply timeout
+        assert "connect_timeout 0.5 s" in str(info.value)
+    finally:
+        frozen.close()
+
+
+def test_a_lost_connection_does_not_claim_the_robot_held(server):
+    env = RemotePegInHoleEnv(server.url)
+    env.reset(seed=0)
+    with server._lock:
+        server._learner.sock.shutdown(socket.SHUT_RDWR)  # as if the server process died: no message
+    with pytest.raises(RobotConnectionError) as lost:
+        env.step(np.zeros(6, dtype=np.float32))
+    with pytest.raises(RobotConnectionError) as again:
+        env.step(np.zeros(6, dtype=np.float32))
+    for error in (lost.value, again.value):
+        assert "cannot have" in str(error), error  # old code: "the robot holds (x_d <- x)", unconditionally
+    env.close()
+
+
+def test_the_spec_step_limit_of_w_is_the_announced_one(server):
+    spec = re.search(r"\|Δw_d\| ≤ 2° = ([0-9.]+) rad", DOCS.read_text()).group(1)
+    raw = Raw(server.address)
+    hello = raw.hello()
+    assert float(spec) == hello["limits"]["step"][2] == math.radians(2.0)
+    raw.request({"type": "reset", "seed": 0})
+    reply = raw.request({"type": "step", "action": [0.0, 0.0, float(spec), 1000.0, 2000.0, 5.0]})
+    assert reply["info"]["clipped"] is False  # old spec: one ulp above, clipped
+    raw.close()
