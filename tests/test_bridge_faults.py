@@ -8,7 +8,9 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import re
+import signal
 import socket
 import subprocess
 import sys
@@ -22,7 +24,7 @@ import pytest
 from test_bridge import Raw, _reference_equals_pose, wait_until
 from vcskill.bridge.client import RemotePegInHoleEnv
 from vcskill.bridge.protocol import RemoteError, RobotChangedError, RobotConnectionError
-from vcskill.bridge.server import SimServer
+from vcskill.bridge.server import BridgeServer, SimServer
 from vcskill.task import TaskConfig
 
 PUSH = [0.0, -1e-3, 0.0, 1000.0, 2000.0, 5.0]
@@ -320,3 +322,38 @@ def test_the_spec_step_limit_of_w_is_the_announced_one(server):
     reply = raw.request({"type": "step", "action": [0.0, 0.0, float(spec), 1000.0, 2000.0, 5.0]})
     assert reply["info"]["clipped"] is False  # old spec: one ulp above, clipped
     raw.close()
+
+
+# --- 5. parse cost of unauthenticated peers ------------------------------------------------------
+def test_unauthenticated_64kb_floods_do_not_slow_the_learner():
+    """Six peers without hello send 64 KB integer arrays and reconnect whenever they are closed
+    (old code: the learner's p50 went from 0.55 to 32 ms). Idle and flooded phases alternate
+    (the flooder stopped and continued), so that the shared machine's load drifts out."""
+    from test_bridge_backend import SpringRobot
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from bench_bridge import FLOODER
+
+    with BridgeServer(SpringRobot(delay_s=0.001), port=0) as server:
+        env = RemotePegInHoleEnv(server.url, busy_timeout=0)
+        flooder = subprocess.Popen([sys.executable, "-c", FLOODER, str(server.address[1]), "6", "20"],
+                                   stdout=subprocess.PIPE, text=True, preexec_fn=lambda: os.nice(19))
+        times = {"idle": [], "flood": []}
+        try:
+            assert flooder.stdout.readline().strip() == "flooding"
+            action = np.zeros(6, dtype=np.float32)
+            for phase in ("flood", "idle") * 4:
+                flooder.send_signal(signal.SIGCONT if phase == "flood" else signal.SIGSTOP)
+                time.sleep(0.1)
+                env.reset()
+                for _ in range(100):
+                    t0 = time.perf_counter()
+                    env.step(action)
+                    times[phase].append(time.perf_counter() - t0)
+        finally:
+            flooder.kill()
+            flooder.wait()
+        env.close()
+        assert server.refused_connections > 0  # the flood was there, and was refused on arrival
+        idle, flood = (np.percentile(times[k], 99) for k in ("idle", "flood"))
+        assert flood <= 2 * idle, (idle * 1e3, flood * 1e3)
