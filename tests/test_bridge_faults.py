@@ -233,7 +233,75 @@ def test_the_client_retries_busy_for_a_bounded_time():
         second.close()
 
 
-# --- 4. SIGTERM with a peer that does not read -------------------------------------------------
+# --- 4. stopping with a peer that does not read ------------------------------------------------
+def stuck_peer(address) -> socket.socket:
+    """A learner that pipelines requests and never reads: a tiny receive window (set before
+    connecting), a reset and 99 steps at a time."""
+    sock = socket.socket()
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    sock.connect(address)
+    sock.sendall(b'{"type":"hello","version":1}\n')
+    return sock
+
+
+def flood_without_reading(sock: socket.socket, seconds: float) -> None:
+    block = b'{"type":"reset","seed":0}\n' + b'{"type":"step","action":[0,0,0,1000,2000,5]}\n' * 99
+    sock.setblocking(False)
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        try:
+            sock.send(block)
+        except BlockingIOError:
+            time.sleep(0.01)
+
+
+def check_stream(sock: socket.socket) -> None:
+    """What the stuck peer gets: whole replies, then — where its socket took it — shutting_down,
+    or one cut line (never a mixed-up one)."""
+    sock.setblocking(True)
+    sock.settimeout(2.0)
+    data = b""
+    try:
+        while chunk := sock.recv(1 << 20):
+            data += chunk
+    except ConnectionResetError:
+        pass
+    *lines, last = data.split(b"\n")
+    replies = [json.loads(line) for line in lines]  # every complete line is a whole reply
+    assert replies[0]["type"] == "hello"
+    if replies[-1].get("code") == "shutting_down":
+        assert last == b"" and replies[-1]["id"] is None
+        replies.pop()
+    assert all(r["type"] in ("reset", "step") or r["code"] == "no_episode" for r in replies[1:])
+    assert b"shutting_down" not in last
+
+
+def test_shutdown_with_a_learner_that_stopped_reading_is_bounded():
+    """Old code: the stuck reply ran into the 5 s message timeout before the server could stop."""
+    server = SimServer(port=0).start()
+    sock = stuck_peer(server.address)
+    assert wait_until(lambda: server.has_learner, 2.0) is not None
+    with server._lock:  # a small send buffer, so that the replies back up within milliseconds
+        server._learner.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 8192)
+    flood_without_reading(sock, 0.5)  # the server is now blocked sending
+    watcher = Raw(server.address)  # a connection that reads
+    assert wait_until(lambda: len(server._connections) == 2, 2.0) is not None
+    arrived = []
+    reader = threading.Thread(target=lambda: arrived.append((watcher.read(), time.monotonic())))
+    reader.start()
+    t0 = time.monotonic()
+    server.shutdown()
+    stopped = time.monotonic() - t0
+    reader.join(2.0)
+    assert stopped < 1.0, stopped
+    (reply, when), = arrived
+    assert reply["code"] == "shutting_down" and when - t0 < 0.3, (reply, when - t0)
+    assert [h["reason"] for h in server.holds][-1] == "shutdown"
+    check_stream(sock)
+    sock.close()
+    watcher.close()
+
+
 def test_sigterm_with_a_peer_that_does_not_read_exits_within_the_bound():
     proc = subprocess.Popen(
         [sys.executable, "-m", "vcskill.cli", "serve-sim", "--port", "0", "--log-level", "INFO"],
@@ -241,43 +309,20 @@ def test_sigterm_with_a_peer_that_does_not_read_exits_within_the_bound():
     )
     try:
         port = int(re.search(r"tcp://127\.0\.0\.1:(\d+)", proc.stdout.readline()).group(1))
-        stuck = Raw(("127.0.0.1", port))
-        stuck.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
-        stuck.hello()
-        loaded_episode(stuck)
-        step = (b'{"type":"step","action":[0.0,0.0,0.0,1000.0,2000.0,5.0]}\n')
-        stuck.sock.setblocking(False)
-        sent = 0
-        for _ in range(100):  # 5000 steps pipelined, never read: the server's replies fill both buffers
-            try:
-                sent += stuck.sock.send(step * 50)
-            except BlockingIOError:
-                break
-        time.sleep(0.5)  # the server is now blocked sending
-        watcher = Raw(("127.0.0.1", port))  # an idle connection that reads
+        sock = stuck_peer(("127.0.0.1", port))
+        flood_without_reading(sock, 0.3)  # the server's buffer is not full yet: the blocked case is tested above
+        watcher = Raw(("127.0.0.1", port))
         t0 = time.monotonic()
         proc.terminate()
         reply = watcher.read()
         assert reply is not None and reply["code"] == "shutting_down", reply
         assert time.monotonic() - t0 < 0.3
         assert proc.wait(timeout=10) == 0
-        exited = time.monotonic() - t0
-        assert exited < 1.5, exited  # old code: 3-5 s (the stuck send ran into the 5 s message timeout)
+        assert time.monotonic() - t0 < 1.5
         assert "robot held (x_d <- x): shutdown" in proc.stderr.read()
-        # what the stuck peer gets: complete replies in order, then shutting_down or one cut line
-        stuck.sock.setblocking(True)
-        stuck.sock.settimeout(2.0)
-        data = b""
-        while chunk := stuck.sock.recv(1 << 20):
-            data += chunk
-        *lines, last = data.split(b"\n")
-        replies = [json.loads(line) for line in lines]  # every complete line is a whole reply
-        assert [r["id"] for r in replies[1:-1]] == [None] * (len(replies) - 2)
-        assert all(r["type"] == "step" or r["code"] in ("no_episode", "shutting_down") for r in replies)
-        if last == b"":  # no cut line: the socket took the shutting_down
-            assert replies[-1]["code"] == "shutting_down", replies[-1]
+        check_stream(sock)
         watcher.close()
-        stuck.close()
+        sock.close()
     finally:
         if proc.poll() is None:
             proc.kill()
