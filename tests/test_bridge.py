@@ -323,7 +323,8 @@ batches = st.tuples(st.sampled_from(MODES), st.lists(recipes, min_size=100, max_
 
 
 def test_fuzz_10000_malformed_messages_get_typed_errors_and_the_server_survives():
-    server = SimServer(port=0, token=TOKEN, message_timeout=2.0).start()
+    # the fuzzer overruns the budget before hello from loopback on purpose: it must not be refused on arrival
+    server = SimServer(port=0, token=TOKEN, message_timeout=2.0, max_failed_per_s=10**6).start()
     stats = {"messages": 0, "errors": 0, "closed": 0}
     codes: set[str] = set()
 
