@@ -100,14 +100,15 @@ def test_a_hold_that_keeps_failing_refuses_commands_until_a_reset_succeeds(caplo
         raw = Raw(server.address)
         raw.hello()
         loaded_episode(raw)
-        robot.hold = Failing(robot.hold, 4, "e-stop pressed")  # every immediate attempt, and one retry
+        robot.hold = Failing(robot.hold, 10**6, "e-stop pressed")  # fails until the test lets it work
         with caplog.at_level(logging.WARNING, logger="vcskill.bridge"):
-            assert wait_until(lambda: robot.hold.calls >= 3, 2.0) is not None
+            assert wait_until(lambda: robot.hold.calls >= 4, 2.0) is not None  # 3 attempts, then retries
             pong = raw.request({"type": "ping"})
             assert "e-stop pressed" in pong.get("robot_error", ""), pong
             reply = raw.request({"type": "step", "action": PUSH})
             assert reply["code"] == "robot_error" and "could not be held" in reply["message"], reply
-            # the watchdog keeps retrying the hold until it works
+            assert not _reference_equals_pose(server)
+            robot.hold.times = 0  # the controller is back: the watchdog's next retry holds
             assert wait_until(lambda: _reference_equals_pose(server), 3.0) is not None
         assert "ROBOT NOT HELD" in caplog.text
         assert server.holds[-1]["reason"] == "retry" and server.holds[-1]["ok"]

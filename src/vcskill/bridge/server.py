@@ -14,43 +14,33 @@ The robot side of ``docs/protocol.md``. The transport owns everything that is no
   on every exit path, and containment of whatever the backend raises.
 
 Threads: one accepting, one per connection, one watchdog; all robot access is under one lock.
-A connection's socket is written only by its own thread: other threads ask it to close through
-``_Connection.kick`` (or ``_stop``), and it sends the fatal error itself at its next poll.
+A connection's socket is written only by its own thread (:mod:`vcskill.bridge.connection`):
+other threads ask it to close through ``Connection.kick`` (or ``_stop``), and it sends the fatal
+error itself at its next poll. The limits are a :class:`~vcskill.bridge.config.TransportConfig`.
 """
 
 from __future__ import annotations
 
 import logging
-import math
 import secrets
 import socket
 import threading
 import time
-from dataclasses import dataclass, field
 
-from vcskill.bridge.access import (
-    FailedPeers,
-    RateLimitedWarnings,
-    check_token,
-    eviction_victim,
-    secrets_match,
-    token_refusal,
-)
+from vcskill.bridge.access import FailedPeers, RateLimitedWarnings, eviction_victim, secrets_match, token_refusal
 from vcskill.bridge.announce import announce
 from vcskill.bridge.backend import RobotBackend, check_backend
+from vcskill.bridge.config import TransportConfig
+from vcskill.bridge.connection import POLL_S, Connection, peer_host, peer_name, shutdown_socket
 from vcskill.bridge.guard import RobotGuard
 from vcskill.bridge.protocol import (
     DEFAULT_PORT,
-    DEFAULT_WATCHDOG_S,
-    MAX_MESSAGE_BYTES,
     PROTOCOL_VERSION,
     ConnectionClosed,
-    LineReader,
     LineTooLong,
     ProtocolError,
     check_id,
     decode,
-    encode,
     error_message,
     parse_action,
     parse_hello,
@@ -65,7 +55,6 @@ from vcskill.task import TaskConfig
 
 log = logging.getLogger("vcskill.bridge")
 
-_POLL_S = 0.1  # how often blocked reads and sends wake up to check time limits, kicks and shutdown
 BUSY_GRACE_S = 0.5
 """A hello that finds the learner slot taken waits this long for it to be freed before ``busy``:
 the learner that closed its connection and reconnects at once must not race its own FIN."""
@@ -73,65 +62,6 @@ FATAL_SEND_S = 0.2
 """A fatal error (the last line before closing) is given this long to fit into the socket."""
 STOP_JOIN_S = 0.8
 """shutdown() waits this long in all for the connection threads, then cuts their sockets."""
-
-
-@dataclass(frozen=True)
-class TransportConfig:
-    """The transport's limits (docs/protocol.md §5.6, §7); every time in seconds."""
-
-    host: str = "127.0.0.1"
-    port: int = DEFAULT_PORT
-    token: str | None = None
-    timeout: float = DEFAULT_WATCHDOG_S
-    """The watchdog period."""
-    idle_timeout: float = 300.0
-    """A learner that sends nothing this long is closed (the robot armed or not)."""
-    slot_grace: float = 10.0
-    """A learner that sends nothing this long while the robot is not armed loses its slot."""
-    handshake_timeout: float = 2.0
-    message_timeout: float = 5.0
-    """Time to finish a started line, and to deliver a reply."""
-    max_message_bytes: int = MAX_MESSAGE_BYTES
-    max_hello_bytes: int = 4096
-    """What a connection may send before a successful hello (all its lines together)."""
-    max_failed_per_s: int = 20
-    """A host whose connections overran ``max_hello_bytes`` this many times in the last second has
-    its new connections closed on arrival (no thread, nothing parsed) until its rate drops."""
-    max_connections: int = 8
-
-    def __post_init__(self):
-        for name in ("timeout", "idle_timeout", "slot_grace", "handshake_timeout", "message_timeout"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a positive number of seconds, got {value!r}")
-        if not (isinstance(self.port, int) and 0 <= self.port <= 65535):
-            raise ValueError(f"port must be an integer in [0, 65535], got {self.port!r}")
-        if not (isinstance(self.max_message_bytes, int) and 256 <= self.max_message_bytes <= 1 << 24):
-            raise ValueError(f"max_message_bytes must be an integer in [256, 16 MiB], got {self.max_message_bytes!r}")
-        if not (isinstance(self.max_hello_bytes, int) and 256 <= self.max_hello_bytes <= self.max_message_bytes):
-            raise ValueError(f"max_hello_bytes must be an integer in [256, max_message_bytes], "
-                             f"got {self.max_hello_bytes!r}")
-        if not (isinstance(self.max_failed_per_s, int) and self.max_failed_per_s >= 1):
-            raise ValueError(f"max_failed_per_s must be an integer >= 1, got {self.max_failed_per_s!r}")
-        if not (isinstance(self.max_connections, int) and 2 <= self.max_connections <= 1024):
-            raise ValueError(f"max_connections must be an integer in [2, 1024] (the learner plus at least one "
-                             f"connection saying hello), got {self.max_connections!r}")
-        check_token(self.token, self.host)
-
-
-@dataclass(eq=False)
-class _Connection:
-    sock: socket.socket
-    peer: str  # "host:port", for messages
-    host: str  # the peer's address, for the per-host eviction order
-    reader: LineReader
-    greeted: bool = False  # this connection is (or was) the learner
-    closing: bool = False  # on its way out: no longer counts against the budget
-    kick: tuple[str, str] | None = None  # (code, message) another thread asks it to close with
-    thread: threading.Thread | None = None
-    opened: float = field(default_factory=time.monotonic)
-    unauthenticated_bytes: int = 0  # bytes of the lines handled before its hello
-    cut: bool = False  # a reply was cut off mid-line: nothing more may be written
 
 
 class BridgeServer:
@@ -153,8 +83,8 @@ class BridgeServer:
         self._stop = threading.Event()
         self._listener: socket.socket | None = None
         self._threads: list[threading.Thread] = []
-        self._connections: set[_Connection] = set()
-        self._learner: _Connection | None = None
+        self._connections: set[Connection] = set()
+        self._learner: Connection | None = None
         self._session: str | None = None
         self.error_counts: dict[str, int] = {}
         """Error replies sent, by code."""
@@ -201,7 +131,7 @@ class BridgeServer:
         except OSError:
             listener.close()
             raise
-        listener.settimeout(_POLL_S)
+        listener.settimeout(POLL_S)
         self._listener = listener
         for target, name in ((self._accept_loop, "vcskill-accept"), (self._watchdog_loop, "vcskill-watchdog")):
             thread = threading.Thread(target=target, name=name, daemon=True)
@@ -233,7 +163,7 @@ class BridgeServer:
             self._slot_freed.notify_all()  # a hello waiting for the slot gets shutting_down
             connections = list(self._connections)
         if self._listener is not None:
-            _shutdown_socket(self._listener)  # wakes the accept() at once (Linux)
+            shutdown_socket(self._listener)  # wakes the accept() at once (Linux)
         # each connection thread sees _stop within a poll period, sends shutting_down and closes
         deadline = time.monotonic() + STOP_JOIN_S
         for conn in connections:
@@ -241,7 +171,7 @@ class BridgeServer:
                 conn.thread.join(timeout=max(0.0, deadline - time.monotonic()))
         for conn in connections:
             if conn.thread is not None and conn.thread.is_alive():
-                _shutdown_socket(conn.sock)  # its blocked call fails at once and the thread ends
+                shutdown_socket(conn.sock)  # its blocked call fails at once and the thread ends
         for thread in self._threads:
             if thread is not threading.current_thread():
                 thread.join(timeout=1.0)
@@ -290,20 +220,14 @@ class BridgeServer:
                     break
                 time.sleep(0.05)
                 continue
-            if self._failed_peers.refused(_peer_host(peer)):
+            if self._failed_peers.refused(peer_host(peer)):
                 self.refused_connections += 1
                 self._refusals.warning("closing a connection from %s on arrival: its host sent more than %d "
-                                       "bytes without hello %d times in 1 s", _peer_name(peer),
+                                       "bytes without hello %d times in 1 s", peer_name(peer),
                                        self.config.max_hello_bytes, self.config.max_failed_per_s)
                 sock.close()
                 continue
-            try:
-                sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-                sock.setsockopt(socket.SOL_SOCKET, socket.SO_KEEPALIVE, 1)
-            except OSError:
-                pass
-            conn = _Connection(sock, _peer_name(peer), _peer_host(peer),
-                               LineReader(sock, self.config.max_hello_bytes))  # the learner's limit after hello
+            conn = Connection.accepted(sock, peer, self.config.max_hello_bytes)  # the learner's limit after hello
             conn.thread = threading.Thread(target=self._serve_connection, args=(conn,),
                                            name=f"vcskill-conn-{conn.peer}", daemon=True)
             with self._lock:  # published with its thread started: shutdown() may join it at once
@@ -315,7 +239,7 @@ class BridgeServer:
                 self._refusals.warning("too many connections without hello (limit %d): closing the oldest, "
                                        "from %s, for a new one from %s", self.max_pending, victim.peer, conn.peer)
 
-    def _make_room(self) -> _Connection | None:
+    def _make_room(self) -> Connection | None:
         """Under the lock, before a new connection is added: evict one connection without hello if
         they fill their budget (a new connection is never refused, so idle peers cannot lock the
         learner out)."""
@@ -339,7 +263,7 @@ class BridgeServer:
                 log.exception("watchdog tick failed")
                 wait = period
 
-    def _serve_connection(self, conn: _Connection) -> None:
+    def _serve_connection(self, conn: Connection) -> None:
         log.debug("connection from %s", conn.peer)
         try:
             self._serve_lines(conn)
@@ -362,7 +286,7 @@ class BridgeServer:
                 except OSError:
                     pass
 
-    def _serve_lines(self, conn: _Connection) -> None:
+    def _serve_lines(self, conn: Connection) -> None:
         """Read, handle and answer lines until the connection ends (EOF raises ConnectionClosed)."""
         last_line = time.monotonic()
         partial_since: float | None = None
@@ -384,7 +308,7 @@ class BridgeServer:
                 if expired:
                     return self._fatal(conn, "timeout", expired)
                 try:
-                    conn.reader.fill(_POLL_S)
+                    conn.reader.fill(POLL_S)
                 except TimeoutError:
                     pass
                 continue
@@ -400,21 +324,21 @@ class BridgeServer:
             if close:
                 conn.closing = True
                 self._release(conn, "bye" if reply.get("type") == "bye" else "disconnect")
-                self._send(conn, reply, FATAL_SEND_S)
-                return self._close(conn)
-            if not self._send(conn, reply, self.config.message_timeout):
+                conn.send(reply, FATAL_SEND_S, self._stop)
+                return conn.close(self._stop.is_set(), self.config.max_hello_bytes)
+            if not conn.send(reply, self.config.message_timeout, self._stop):
                 stopping = self._stop.is_set()
                 return self._fatal(conn, "shutting_down" if stopping else "timeout",
                                    "the server is stopping" if stopping else
                                    f"the reply could not be delivered within {self.config.message_timeout:g} s")
 
-    def _over_budget(self, conn: _Connection, why: str) -> None:
+    def _over_budget(self, conn: Connection, why: str) -> None:
         """A connection without hello sent more than it may make the server parse: closed, and
         its host counted, so that one reconnecting in a loop is refused on arrival."""
         self._failed_peers.failed(conn.host)
         self._fatal(conn, "too_large", f"{why}: at most {self.config.max_hello_bytes} bytes before a successful hello")
 
-    def _time_limit_expired(self, conn: _Connection, now: float, last_line: float,
+    def _time_limit_expired(self, conn: Connection, now: float, last_line: float,
                             partial_since: float | None) -> str | None:
         """Why the connection has to time out (§7 of the spec), or None."""
         c = self.config
@@ -429,7 +353,7 @@ class BridgeServer:
         return None
 
     # --- requests ---------------------------------------------------------------------------
-    def _handle(self, conn: _Connection, line: bytes) -> tuple[dict, bool]:
+    def _handle(self, conn: Connection, line: bytes) -> tuple[dict, bool]:
         """(reply, close the connection after it?) for one line."""
         rid = None
         try:
@@ -457,7 +381,7 @@ class BridgeServer:
                     self.guard.hold("robot_error")
             return error_message("robot_error", f"{type(exc).__name__}: {exc}"[:500], rid), False
 
-    def _hello(self, conn: _Connection, message: dict, rid) -> dict:
+    def _hello(self, conn: Connection, message: dict, rid) -> dict:
         if conn.greeted:
             raise ProtocolError("bad_request", "hello was already done on this connection")
         reason = token_refusal(self.config.token, message)  # first: a peer without it learns nothing else
@@ -475,7 +399,7 @@ class BridgeServer:
             conn.reader.limit = self.config.max_message_bytes
             return self._hello_reply(rid)
 
-    def _claim_slot(self, conn: _Connection, session: str | None) -> None:
+    def _claim_slot(self, conn: Connection, session: str | None) -> None:
         """Under the lock: make ``conn`` the learner with a new session, or raise ``busy``."""
         resumes = session is not None and self._session is not None and secrets_match(session, self._session)
         if self._learner is not None and not resumes:
@@ -495,7 +419,7 @@ class BridgeServer:
         conn.greeted = True
         log.info("learner %s connected", conn.peer)
 
-    def _take_over(self, conn: _Connection) -> None:
+    def _take_over(self, conn: Connection) -> None:
         """Under the lock: the session's old connection is held, kicked and loses the slot."""
         old = self._learner
         log.info("learner %s takes over the session of %s", conn.peer, old.peer)
@@ -515,21 +439,21 @@ class BridgeServer:
             "max_connections": c.max_connections, **announce(self.backend.task, self.backend.on_overload),
         }
 
-    def _check_learner(self, conn: _Connection) -> None:
+    def _check_learner(self, conn: Connection) -> None:
         """Under the lock, before the robot moves."""
         if self._stop.is_set():
             raise ProtocolError("shutting_down", "the server is stopping")
         if self._learner is not conn:
             raise ProtocolError("busy", "this connection is no longer the active learner")
 
-    def _reset(self, conn: _Connection, message: dict, rid) -> dict:
+    def _reset(self, conn: Connection, message: dict, rid) -> dict:
         seed, options = parse_reset(message)
         with self._lock:
             self._check_learner(conn)
             obs, info, elapsed = self.guard.reset(seed, options)
             return {"type": "reset", "id": rid, "obs": obs.tolist(), "info": to_jsonable(info), "elapsed_s": elapsed}
 
-    def _step(self, conn: _Connection, message: dict, rid) -> dict:
+    def _step(self, conn: Connection, message: dict, rid) -> dict:
         action = parse_action(message)
         with self._lock:
             self._check_learner(conn)
@@ -538,7 +462,7 @@ class BridgeServer:
                     "truncated": truncated, "info": to_jsonable(info), "elapsed_s": elapsed}
 
     # --- ending a connection ----------------------------------------------------------------
-    def _release(self, conn: _Connection, reason: str = "disconnect") -> None:
+    def _release(self, conn: Connection, reason: str = "disconnect") -> None:
         """The connection stops being the learner (holding the robot if it was armed)."""
         with self._lock:
             if self._learner is conn:
@@ -549,50 +473,11 @@ class BridgeServer:
                 self._slot_freed.notify_all()
                 log.info("learner %s left", conn.peer)
 
-    def _fatal(self, conn: _Connection, code: str, message: str) -> None:
+    def _fatal(self, conn: Connection, code: str, message: str) -> None:
         self._count(code)
         self._release(conn)
-        self._send(conn, error_message(code, message), FATAL_SEND_S)
-        self._close(conn)
-
-    def _close(self, conn: _Connection) -> None:
-        # a peer that never said hello gets no long drain (it may be the one flooding), nor does any when stopping
-        if conn.greeted:
-            _close_gracefully(conn.sock, linger_s=0.2 if self._stop.is_set() else 0.5)
-        else:
-            _close_gracefully(conn.sock, linger_s=0.1, max_bytes=self.config.max_hello_bytes)
-
-    def _send(self, conn: _Connection, reply: dict, within_s: float) -> bool:
-        """Deliver one reply line within ``within_s``; False when it could not be (the server
-        stopping abandons it at once). A line cut off mid-way marks the connection ``cut``."""
-        if conn.cut:
-            return False
-        try:
-            data = encode(reply)
-        except (TypeError, ValueError) as exc:  # cannot happen after to_jsonable; stay typed if it does
-            log.error("unencodable reply %r: %s", reply.get("type"), exc)
-            data = encode(error_message("robot_error", "the server could not encode its reply", reply.get("id")))
-        view, sent = memoryview(data), 0
-        deadline = time.monotonic() + within_s
-        fatal = reply.get("fatal", False) or reply.get("type") == "bye"
-        try:
-            while sent < len(data):
-                remaining = deadline - time.monotonic()
-                if remaining <= 0 or (self._stop.is_set() and not fatal):
-                    conn.cut = sent > 0
-                    log.warning("a reply to %s could not be delivered (%d of %d bytes sent)%s", conn.peer, sent,
-                                len(data), ": the server stops" if self._stop.is_set() else "")
-                    return False
-                conn.sock.settimeout(min(_POLL_S, remaining))
-                try:
-                    sent += conn.sock.send(view[sent:])
-                except TimeoutError:
-                    continue
-            return True
-        except OSError as exc:
-            log.debug("send to %s failed: %s", conn.peer, exc)
-            conn.cut = True
-            return False
+        conn.send(error_message(code, message), FATAL_SEND_S, self._stop)
+        conn.close(self._stop.is_set(), self.config.max_hello_bytes)
 
     def _count(self, code: str) -> None:
         with self._lock:
@@ -618,52 +503,6 @@ class SimServer(BridgeServer):
     @property
     def env(self) -> RobotSideEnv:
         return self.backend.env
-
-
-def _peer_name(peer) -> str:
-    try:
-        return f"{peer[0]}:{peer[1]}"
-    except (TypeError, IndexError):
-        return str(peer)
-
-
-def _peer_host(peer) -> str:
-    try:
-        return str(peer[0])
-    except (TypeError, IndexError):
-        return str(peer)
-
-
-def _shutdown_socket(sock: socket.socket) -> None:
-    try:
-        sock.shutdown(socket.SHUT_RDWR)
-    except OSError:
-        pass
-
-
-def _close_gracefully(sock: socket.socket, linger_s: float = 0.5, max_bytes: int = 4 << 20) -> None:
-    """Half-close, then drain what the peer is still sending (so the last reply is not lost to a
-    TCP reset), then close."""
-    try:
-        sock.shutdown(socket.SHUT_WR)
-        deadline = time.monotonic() + linger_s
-        drained = 0
-        while drained < max_bytes:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                break
-            sock.settimeout(remaining)
-            chunk = sock.recv(65536)
-            if not chunk:
-                break
-            drained += len(chunk)
-    except OSError:
-        pass
-    finally:
-        try:
-            sock.close()
-        except OSError:
-            pass
 
 
 __all__ = ["DEFAULT_PORT", "BridgeServer", "RobotSideEnv", "SimServer", "TransportConfig"]
