@@ -92,15 +92,7 @@ class RemotePegInHoleEnv(gym.Env):
                                on_overload=on_overload, accept_changed_robot=accept_changed_robot)
         self.host, self.port = parse_robot_url(robot)
         self.url = robot
-        for name, value in (("timeout", timeout), ("connect_timeout", connect_timeout)):
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a positive number of seconds, got {value!r}")
-        if not (isinstance(busy_timeout, (int, float)) and math.isfinite(busy_timeout) and busy_timeout >= 0):
-            raise ValueError(f"busy_timeout must be a number of seconds >= 0, got {busy_timeout!r}")
-        if render_mode is not None:
-            raise ValueError("rendering is not available through the robot bridge (render_mode must be None)")
-        if on_overload is not None and on_overload not in ON_OVERLOAD_MODES:
-            raise ValueError(f"on_overload must be one of {ON_OVERLOAD_MODES}, got {on_overload!r}")
+        _check_arguments(timeout, connect_timeout, busy_timeout, on_overload, render_mode)
         self.token = token if token is not None else os.environ.get(TOKEN_ENV_VAR) or None
         self.timeout = float(timeout)
         self.connect_timeout = float(connect_timeout)
@@ -389,6 +381,21 @@ class RemotePegInHoleEnv(gym.Env):
 
     def __repr__(self) -> str:
         return f"RemotePegInHoleEnv({self.url!r}, normalized={self.normalized})"
+
+
+def _check_arguments(timeout, connect_timeout, busy_timeout, on_overload, render_mode) -> None:
+    def seconds(value) -> bool:
+        return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+    for name, value in (("timeout", timeout), ("connect_timeout", connect_timeout)):
+        if not (seconds(value) and value > 0):
+            raise ValueError(f"{name} must be a positive number of seconds, got {value!r}")
+    if not (seconds(busy_timeout) and busy_timeout >= 0):
+        raise ValueError(f"busy_timeout must be a number of seconds >= 0, got {busy_timeout!r}")
+    if render_mode is not None:
+        raise ValueError("rendering is not available through the robot bridge (render_mode must be None)")
+    if on_overload is not None and on_overload not in ON_OVERLOAD_MODES:
+        raise ValueError(f"on_overload must be one of {ON_OVERLOAD_MODES}, got {on_overload!r}")
 
 
 def _vector(reply: dict, key: str, size: int) -> np.ndarray:
