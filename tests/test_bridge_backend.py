@@ -156,3 +156,25 @@ def test_the_remote_env_on_the_spring_robot_passes_the_gymnasium_checker():
         env = RemotePegInHoleEnv(server.url)
         check_env(env, skip_render_check=True)
         env.close()
+
+
+def test_a_backend_whose_state_raises_is_still_held():
+    robot = SpringRobot()
+    calls = []
+
+    def broken_state():
+        calls.append(1)
+        raise OSError("encoder read timed out")
+
+    robot.state = broken_state
+    with BridgeServer(robot, port=0, timeout=0.2) as server:
+        raw = Raw(server.address)
+        raw.hello()
+        raw.request({"type": "reset"})
+        raw.request({"type": "step", "action": [1e-3, -1e-3, 0.0, 1000.0, 1000.0, 10.0]})  # the table stops it
+        assert wait_until(lambda: server.holds, 1.0) is not None
+        hold = server.holds[-1]
+        assert hold["reason"] == "watchdog" and hold["ok"] and hold["pose"] is None and calls
+        np.testing.assert_array_equal(robot.reference, robot.pose)
+        assert raw.request({"type": "reset"})["type"] == "reset"  # and the robot goes on
+        raw.close()
