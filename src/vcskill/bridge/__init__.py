@@ -4,9 +4,11 @@
   decoding, request validation, typed errors (the spec is ``docs/protocol.md``);
 - :mod:`vcskill.bridge.backend` — :class:`RobotBackend`, what a robot controller implements;
 - :mod:`vcskill.bridge.server` — :class:`BridgeServer`, the transport in front of a backend
-  (framing, access, time limits, watchdog, holds; :mod:`~vcskill.bridge.access`,
-  :mod:`~vcskill.bridge.guard`), and :class:`SimServer`, the MuJoCo backend
-  (:mod:`~vcskill.bridge.sim`) behind it (``vcskill serve-sim``);
+  (threads, the learner slot, dispatch), with :mod:`~vcskill.bridge.config` (its limits),
+  :mod:`~vcskill.bridge.connection` (one socket: sending under backpressure, closing),
+  :mod:`~vcskill.bridge.access` (token, budgets, refusal log) and :mod:`~vcskill.bridge.guard`
+  (the robot's safety: clipping, watchdog, holds, backend faults); and :class:`SimServer`, the
+  MuJoCo backend (:mod:`~vcskill.bridge.sim`) behind it (``vcskill serve-sim``);
 - :mod:`vcskill.bridge.announce` — the task and limits the robot announces in its hello;
 - :mod:`vcskill.bridge.client` — :class:`RemotePegInHoleEnv`, the Gymnasium env that drives a robot
   over the protocol (``gymnasium.make("vcskill/PegInHole2D-v0", robot="tcp://host:port")``).

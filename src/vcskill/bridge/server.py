@@ -92,7 +92,7 @@ class BridgeServer:
         self.evictions = 0
         """Connections closed to make room for newer ones under the unauthenticated budget."""
         self.refused_connections = 0
-        """Connections closed on arrival because their host keeps failing to say hello."""
+        """Connections closed on arrival because their host keeps overrunning the budget before hello."""
         self._refusals = RateLimitedWarnings()
         self._failed_peers = FailedPeers(self.config.max_failed_per_s)
 
