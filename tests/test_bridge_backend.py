@@ -1,6 +1,7 @@
-"""A robot backend that is not the simulator: a scripted spring robot with a delay, behind the
-bridge's transport, driven end to end by RemotePegInHoleEnv over a real loopback socket
-(docs/protocol.md, "Connecting your controller")."""
+"""A robot backend that is not the simulator: a scripted spring robot with a delay (an
+ImpedanceRobot: read state and wrench, command reference and stiffness, hold, move to a start),
+turned into episodes by ImpedanceBackend, behind the bridge's transport, driven end to end by
+RemotePegInHoleEnv over a real loopback socket (docs/protocol.md, "Connecting your controller")."""
 
 from __future__ import annotations
 
@@ -15,104 +16,67 @@ from gymnasium.utils.env_checker import check_env
 from test_bridge import Raw, wait_until
 from vcskill.bridge.backend import RobotBackend, RobotState
 from vcskill.bridge.client import RemotePegInHoleEnv
+from vcskill.bridge.impedance import ImpedanceBackend, ImpedanceRobot
 from vcskill.bridge.server import BridgeServer
-from vcskill.reward import is_overload, reward_terms, terminal_reward
 from vcskill.task import TaskConfig
 
 
 class SpringRobot:
-    """The peg tip as a point on the robot's spring, f = K (x_d − x): it follows the reference
-    except where a wall stops it — the table top y = 0 outside the slot, the slot's floor y = −H
-    inside it (|x| within half the clearance). Every command takes ``delay_s`` (a controller's
-    cycle). Observation, reward and episode end as docs/protocol.md §2 and §5 describe them."""
-
-    name = "spring-robot (tests)"
+    """A scripted robot controller (an :class:`ImpedanceRobot`): the peg tip as a point on the
+    robot's spring, f = K (x_d − x). It follows the reference except where a wall stops it — the
+    table top y = 0 outside the slot, the slot's floor y = −H inside it (|x| within half the
+    clearance). Every command takes ``delay_s`` (a controller's cycle)."""
 
     def __init__(self, task: TaskConfig | None = None, delay_s: float = 0.002):
         self.task = task if task is not None else TaskConfig()
-        self.on_overload = "recover"  # an overload ends the episode; every reset is a fresh start
         self.delay_s = delay_s
-        self.pose = self.reference = np.zeros(3)
+        self.pose, self.reference = np.zeros(3), np.zeros(3)
         self.stiffness = 0.5 * self.task.stiffness_limit
         self.commands: list[tuple[np.ndarray, np.ndarray]] = []
         """Every (reference, stiffness) commanded, as the controller received it."""
-        self._steps = 0
-        self._prev_pose, self._prev_wrench = np.zeros(3), np.zeros(3)
 
-    def wrench(self) -> np.ndarray:
-        return self.stiffness * (self.reference - self.pose)
+    def read_state(self) -> RobotState:
+        wrench = self.stiffness * (self.reference - self.pose)
+        return RobotState(self.pose.copy(), self.reference.copy(), self.stiffness.copy(), wrench)
 
-    def _settle(self) -> None:
+    def command(self, reference, stiffness) -> None:
+        self.reference, self.stiffness = np.array(reference, dtype=float), np.array(stiffness, dtype=float)
+        self.commands.append((self.reference.copy(), self.stiffness.copy()))
         x, y, w = self.reference
         in_slot = abs(x) <= 0.5 * (self.task.hole_width_mm - self.task.peg_width_mm) * 1e-3
         floor = -self.task.hole_depth if in_slot else 0.0
-        time.sleep(self.delay_s)  # the controller's cycle: move, settle, sense
+        time.sleep(self.delay_s)  # the controller's cycle: move, settle
         self.pose = np.array([x, max(y, floor), w])
-
-    def _observation(self, wrench: np.ndarray) -> np.ndarray:
-        depth = min(1.0, max(0.0, -self.pose[1] / self.task.hole_depth))
-        return np.concatenate([self.reference - self.pose, wrench, wrench - self._prev_wrench,
-                               self.pose - self._prev_pose, [depth]])
-
-    def _info(self, obs: np.ndarray, wrench: np.ndarray, **flags) -> dict:
-        return {"success": False, "overload": False, "lppr_active": False, "clipped": False,
-                "out_of_workspace": False, "depth_mm": float(obs[12] * self.task.hole_depth_mm),
-                "pose": self.pose, "reference": self.reference, "stiffness": self.stiffness, "wrench": wrench,
-                **flags}
-
-    def reset(self, seed, options):
-        angle = float(options.get("angle_deg", 0.0))
-        if abs(angle) >= self.task.workspace_angle_deg:
-            raise ValueError(f"angle_deg must be inside ±{self.task.workspace_angle_deg}°, got {angle}")
-        self.pose = np.array([0.0, self.task.start_gap_mm * 1e-3, math.radians(angle)])
-        self.reference = self.pose.copy()
-        self.stiffness = 0.5 * self.task.stiffness_limit
-        self._steps = 0
-        self._prev_pose, self._prev_wrench = self.pose.copy(), np.zeros(3)
-        obs = self._observation(np.zeros(3))
-        return obs, self._info(obs, np.zeros(3), start="fresh")
-
-    def step(self, action):
-        self._prev_pose, self._prev_wrench = self.pose.copy(), self.wrench()
-        self.reference, self.stiffness = self.reference + action[:3], action[3:].copy()
-        self.commands.append((self.reference.copy(), self.stiffness.copy()))
-        self._settle()
-        self._steps += 1
-        t, wrench = self.task, self.wrench()
-        obs = self._observation(wrench)
-        overload = bool(is_overload(wrench, t).any())
-        success = obs[12] > t.success_depth_fraction and not overload
-        out = (abs(self.pose[0]) > t.workspace_lateral_mm * 1e-3 or self.pose[1] > t.workspace_above_mm * 1e-3
-               or abs(math.degrees(self.pose[2])) > t.workspace_angle_deg)
-        terms = reward_terms(obs[10], wrench, action[3:], t)
-        terms["end"] = terminal_reward(success, overload, out)
-        terminated = bool(success or overload or out)
-        truncated = not terminated and self._steps >= t.max_steps
-        info = self._info(obs, wrench, success=success, overload=overload, out_of_workspace=out, reward_terms=terms)
-        return obs, float(sum(terms.values())), terminated, truncated, info
 
     def hold(self) -> None:
         self.reference = self.pose.copy()
 
-    def state(self) -> RobotState:
-        return RobotState(self.pose.copy(), self.reference.copy(), self.stiffness.copy(), self.wrench())
+    def move_to_start(self, pose, stiffness) -> None:
+        self.pose, self.reference = np.array(pose, dtype=float), np.array(pose, dtype=float)
+        self.stiffness = np.array(stiffness, dtype=float)
 
     def close(self) -> None:
         pass
 
 
+def spring_backend(delay_s: float = 0.002) -> tuple[ImpedanceBackend, SpringRobot]:
+    robot = SpringRobot(delay_s=delay_s)
+    return ImpedanceBackend(robot, robot.task, name="spring-robot (tests)"), robot
+
+
 def test_the_spring_robot_is_a_backend():
-    assert isinstance(SpringRobot(), RobotBackend)
+    backend, robot = spring_backend()
+    assert isinstance(robot, ImpedanceRobot) and isinstance(backend, RobotBackend)
     with pytest.raises(TypeError, match="lacks"):
         BridgeServer(object())
 
 
 def test_a_spring_robot_with_a_delay_is_driven_end_to_end_over_a_socket():
-    robot = SpringRobot(delay_s=0.01)
-    with BridgeServer(robot, port=0) as server:
+    backend, robot = spring_backend(delay_s=0.01)
+    with BridgeServer(backend, port=0) as server:
         env = gym.make("vcskill/PegInHole2D-v0", robot=server.url)
-        assert env.unwrapped.hello["server"] == SpringRobot.name
-        obs, info = env.reset(seed=0)
+        assert env.unwrapped.hello["server"] == "spring-robot (tests)"
+        obs, info = env.reset(seed=0, options={"angle_deg": 0.0})
         assert info["start"] == "fresh" and np.all(obs == 0)
         down = np.array([0.0, -1.0, 0.0, 1.0, 1.0, -1.0], dtype=np.float32)  # full-scale push, stiff in x, y
         steps = 0
@@ -133,11 +97,11 @@ def test_a_spring_robot_with_a_delay_is_driven_end_to_end_over_a_socket():
 
 
 def test_the_transport_clips_holds_and_watches_the_spring_robot():
-    robot = SpringRobot()
-    with BridgeServer(robot, port=0, timeout=0.2) as server:
+    backend, robot = spring_backend()
+    with BridgeServer(backend, port=0, timeout=0.2) as server:
         raw = Raw(server.address)
         raw.hello()
-        raw.request({"type": "reset"})
+        raw.request({"type": "reset", "options": {"angle_deg": 0.0}})
         reply = raw.request({"type": "step", "action": [5.0, -5.0, 1.0, 1e9, -3.0, 1e9]})
         assert reply["info"]["clipped"] is True
         reference, stiffness = robot.commands[-1]
@@ -152,25 +116,25 @@ def test_the_transport_clips_holds_and_watches_the_spring_robot():
 
 
 def test_the_remote_env_on_the_spring_robot_passes_the_gymnasium_checker():
-    with BridgeServer(SpringRobot(delay_s=0.0), port=0) as server:
+    with BridgeServer(spring_backend(delay_s=0.0)[0], port=0) as server:
         env = RemotePegInHoleEnv(server.url)
         check_env(env, skip_render_check=True)
         env.close()
 
 
 def test_a_backend_whose_state_raises_is_still_held():
-    robot = SpringRobot()
+    backend, robot = spring_backend()
     calls = []
 
     def broken_state():
         calls.append(1)
         raise OSError("encoder read timed out")
 
-    robot.state = broken_state
-    with BridgeServer(robot, port=0, timeout=0.2) as server:
+    backend.state = broken_state  # what the transport reads to record a hold
+    with BridgeServer(backend, port=0, timeout=0.2) as server:
         raw = Raw(server.address)
         raw.hello()
-        raw.request({"type": "reset"})
+        raw.request({"type": "reset", "options": {"angle_deg": 0.0}})
         raw.request({"type": "step", "action": [1e-3, -1e-3, 0.0, 1000.0, 1000.0, 10.0]})  # the table stops it
         assert wait_until(lambda: server.holds, 1.0) is not None
         hold = server.holds[-1]
@@ -178,3 +142,30 @@ def test_a_backend_whose_state_raises_is_still_held():
         np.testing.assert_array_equal(robot.reference, robot.pose)
         assert raw.request({"type": "reset"})["type"] == "reset"  # and the robot goes on
         raw.close()
+
+
+@pytest.mark.parametrize("mode", ["recover", "continue"])
+def test_the_impedance_backend_applies_lppr_on_overload(mode):
+    """Pushing down on the table beside the slot (0.3 mm above it): 4 N more per step until |f_y| > 40 N."""
+    robot = SpringRobot(delay_s=0.0)
+    with BridgeServer(ImpedanceBackend(robot, robot.task, on_overload=mode), port=0) as server:
+        env = RemotePegInHoleEnv(server.url, normalized=False, busy_timeout=0)
+        env.reset(options={"angle_deg": 0.0})
+        env.step(np.array([1e-3, 0.0, 0.0, 4000.0, 4000.0, 100.0]))  # beside the slot, on the table
+        push = np.array([0.0, -1e-3, 0.0, 4000.0, 4000.0, 100.0])
+        infos = [env.step(push) for _ in range(11)]
+        _, _, terminated, _, info = infos[-1]
+        assert [i[4]["overload"] for i in infos] == [False] * 10 + [True]
+        force = info["wrench"][1]
+        assert math.isclose(force, -4000.0 * (11 - 0.3) * 1e-3, rel_tol=1e-9)  # -42.8 N
+        if mode == "recover":
+            assert terminated and info["reward_terms"]["end"] == -1.0
+            _, start = env.reset()
+            event = start["lppr_event"]
+            assert start["start"] == "recovered" and event["rounds"] == 1 and event["inside_after_one"]
+            assert math.isclose(start["wrench"][1], 40.0**2 / force, rel_tol=1e-9)  # (f^Lmt)² / f, eq. (5)–(7)
+        else:
+            assert not terminated and info["reward_terms"]["end"] == 0.0
+            _, _, _, _, info = env.step(np.array([0.0, 0.0, 0.0, 4000.0, 4000.0, 100.0]))
+            assert info["lppr_active"] and math.isclose(info["wrench"][1], 40.0**2 / force, rel_tol=1e-9)
+        env.close()

@@ -375,12 +375,12 @@ def test_unauthenticated_64kb_floods_do_not_slow_the_learner():
     """Six peers without hello send 64 KB integer arrays and reconnect whenever they are closed
     (old code: the learner's p50 went from 0.55 to 32 ms). Idle and flooded phases alternate
     (the flooder stopped and continued), so that the shared machine's load drifts out."""
-    from test_bridge_backend import SpringRobot
+    from test_bridge_backend import spring_backend
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
     from bench_bridge import FLOODER
 
-    with BridgeServer(SpringRobot(delay_s=0.001), port=0) as server:
+    with BridgeServer(spring_backend(delay_s=0.001)[0], port=0) as server:
         env = RemotePegInHoleEnv(server.url, busy_timeout=0)
         flooder = subprocess.Popen([sys.executable, "-c", FLOODER, str(server.address[1]), "6", "20"],
                                    stdout=subprocess.PIPE, text=True, preexec_fn=lambda: os.nice(19))

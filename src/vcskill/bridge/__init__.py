@@ -2,7 +2,10 @@
 
 - :mod:`vcskill.bridge.protocol` — protocol version 1: line-delimited JSON over TCP, strict
   decoding, request validation, typed errors (the spec is ``docs/protocol.md``);
-- :mod:`vcskill.bridge.backend` — :class:`RobotBackend`, what a robot controller implements;
+- :mod:`vcskill.bridge.backend` — :class:`RobotBackend`, what the transport drives;
+  :mod:`vcskill.bridge.impedance` — :class:`ImpedanceRobot` (read state and wrench, command
+  reference and stiffness, hold, move to a start: what a controller implements) and
+  :class:`ImpedanceBackend`, the task's episodes on top of one;
 - :mod:`vcskill.bridge.server` — :class:`BridgeServer`, the transport in front of a backend
   (threads, the learner slot, dispatch), with :mod:`~vcskill.bridge.config` (its limits),
   :mod:`~vcskill.bridge.connection` (one socket: sending under backpressure, closing),
@@ -42,6 +45,8 @@ __all__ = [
     "RobotTimeoutError",
     "RemotePegInHoleEnv",
     "BridgeServer",
+    "ImpedanceBackend",
+    "ImpedanceRobot",
     "RobotBackend",
     "RobotState",
     "SimServer",
@@ -57,6 +62,10 @@ def __getattr__(name):  # the server and the client import MuJoCo and Gymnasium:
         from vcskill.bridge import backend
 
         return getattr(backend, name)
+    if name in ("ImpedanceBackend", "ImpedanceRobot"):
+        from vcskill.bridge import impedance
+
+        return getattr(impedance, name)
     if name == "RemotePegInHoleEnv":
         from vcskill.bridge.client import RemotePegInHoleEnv
 

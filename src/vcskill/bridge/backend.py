@@ -1,8 +1,10 @@
 """The robot behind the bridge: the :class:`RobotBackend` interface a controller implements.
 
 The transport (:class:`vcskill.bridge.server.BridgeServer`) owns the socket, framing, access
-control, the watchdog and the safety rules; a backend only moves the robot. The MuJoCo
-simulator is one backend (:class:`vcskill.bridge.sim.SimBackend`); a real controller is another.
+control, the watchdog and the safety rules; a backend only runs the robot's episodes. The MuJoCo
+simulator is one backend (:class:`vcskill.bridge.sim.SimBackend`); a real controller is another,
+most simply an :class:`~vcskill.bridge.impedance.ImpedanceRobot` wrapped in
+:class:`~vcskill.bridge.impedance.ImpedanceBackend`.
 ``docs/protocol.md`` ("Connecting your controller") is the contract in prose.
 
 All numbers are SI (m, rad, N, N·m, N/m, N·m/rad), DOF order (x, y, w). The transport calls a

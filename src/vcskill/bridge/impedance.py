@@ -1,0 +1,167 @@
+"""ImpedanceBackend: the task's episodes on top of a bare impedance-controlled robot.
+
+A controller integrator implements only :class:`ImpedanceRobot` — read the state and wrench,
+command a reference and a stiffness, hold, move to a start — and :class:`ImpedanceBackend` turns
+it into a :class:`~vcskill.bridge.backend.RobotBackend`: the observation of eq. (8), the reward
+of eq. (10)–(11), overload and LPPR (eq. 4–7, both ``on_overload`` modes), the allowable
+workspace and the episode's end, as docs/protocol.md §2 and §5 specify them — the same pure
+functions (:mod:`vcskill.reward`, :mod:`vcskill.safety`) the simulated env uses.
+
+The robot's pose is the compliance centre, the peg tip (§2), in the task frame whose origin is
+the nominal centre of the hole's mouth; the robot cannot move the hole, so the reset option
+``offset_mm`` is validated and ignored.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from vcskill.bridge.backend import RobotState
+from vcskill.env import MAX_LPPR_ROUNDS, ON_OVERLOAD_MODES, start_height
+from vcskill.reward import is_overload, reward_terms, terminal_reward
+from vcskill.safety import lppr
+from vcskill.task import TaskConfig
+
+
+@runtime_checkable
+class ImpedanceRobot(Protocol):
+    """A Cartesian impedance controller at the peg tip (f = K (x_d − x)), SI units, DOF (x, y, w)."""
+
+    def read_state(self) -> RobotState:
+        """Pose x, reference x_d, stiffness K and the sensed wrench f now."""
+        ...
+
+    def command(self, reference: np.ndarray, stiffness: np.ndarray) -> None:
+        """Set x_d and K, and return once the motion has settled."""
+        ...
+
+    def hold(self) -> None:
+        """x_d ← x (the spring force drops to zero); must be safe to call at any time."""
+        ...
+
+    def move_to_start(self, pose: np.ndarray, stiffness: np.ndarray) -> None:
+        """Move the peg to ``pose`` with the reference on it (zero force) and stiffness K."""
+        ...
+
+    def close(self) -> None:
+        ...
+
+
+class ImpedanceBackend:
+    """A :class:`~vcskill.bridge.backend.RobotBackend` over an :class:`ImpedanceRobot`."""
+
+    def __init__(self, robot: ImpedanceRobot, task: TaskConfig | None = None, *, on_overload: str = "recover",
+                 name: str | None = None):
+        if on_overload not in ON_OVERLOAD_MODES:
+            raise ValueError(f"on_overload must be one of {ON_OVERLOAD_MODES}, got {on_overload!r}")
+        self.robot = robot
+        self.task = task if task is not None else TaskConfig()
+        self.on_overload = on_overload
+        self.name = name or f"vcskill impedance backend ({type(robot).__name__})"
+        self._rng = np.random.default_rng()
+        self._steps = 0
+        self._last: RobotState | None = None  # the state after the last reset or step
+        self._pending_overload = False
+        self._recoveries_in_a_row = 0
+
+    # --- reset -------------------------------------------------------------------------------
+    def reset(self, seed, options):
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        fixed = "angle_deg" in options or "offset_mm" in options or options.get("fresh", False) or seed is not None
+        recover = (self.on_overload == "recover" and self._pending_overload and not fixed
+                   and self._recoveries_in_a_row < self.task.max_recoveries_in_a_row)
+        start = self._recover() if recover else self._fresh_start(options)
+        self._pending_overload = False
+        self._steps = 0
+        self._last = self.robot.read_state()
+        obs = self._observation(self._last, self._last)
+        return obs, self._info(obs, self._last) | start
+
+    def _fresh_start(self, options: dict) -> dict:
+        t = self.task
+        angle = float(options.get("angle_deg", self._rng.uniform(-t.train_angle_range_deg, t.train_angle_range_deg)))
+        offset = float(options.get("offset_mm", 0.0))
+        if not abs(angle) < t.workspace_angle_deg:
+            raise ValueError(f"angle_deg must be inside ±{t.workspace_angle_deg}°, got {angle}")
+        if not abs(offset) < t.workspace_lateral_mm:
+            raise ValueError(f"offset_mm must be inside ±{t.workspace_lateral_mm} mm, got {offset}")
+        w = math.radians(angle)
+        self.robot.move_to_start(np.array([0.0, start_height(t, w) + t.start_gap_mm * 1e-3, w]),
+                                 0.5 * t.stiffness_limit)
+        self._recoveries_in_a_row = 0
+        return {"start": "fresh", "angle_deg": angle, "offset_mm": offset}
+
+    def _recover(self) -> dict:
+        """LPPR from the overloaded state, at most MAX_LPPR_ROUNDS rounds, stiffness unchanged (§5.3)."""
+        state = self.robot.read_state()
+        before, epsilon, rounds = state.wrench.copy(), np.ones(3), 0
+        while rounds < MAX_LPPR_ROUNDS and is_overload(state.wrench, self.task).any():
+            reference, epsilon, _ = lppr(state.reference, state.pose, state.wrench, self.task.force_limit)
+            self.robot.command(reference, state.stiffness)
+            state = self.robot.read_state()
+            rounds += 1
+        self._recoveries_in_a_row += 1
+        event = {"before": before.tolist(), "epsilon": epsilon.tolist(), "after": state.wrench.tolist(),
+                 "rounds": rounds, "inside_after_one": rounds == 1 and not is_overload(state.wrench, self.task).any(),
+                 "next": None}
+        return {"start": "recovered", "lppr_event": event}
+
+    # --- step --------------------------------------------------------------------------------
+    def step(self, action):
+        t, before = self.task, self.robot.read_state()
+        reference, lppr_active = before.reference, False
+        if self._pending_overload:  # "continue" mode: LPPR acts first in this step (eq. 5, 7)
+            reference, _, lppr_active = lppr(reference, before.pose, self._last.wrench, t.force_limit)
+        self.robot.command(reference + action[:3], np.asarray(action[3:], dtype=float))
+        state = self.robot.read_state()
+        self._steps += 1
+        obs = self._observation(state, before)
+        overload = bool(is_overload(state.wrench, t).any())
+        success = bool(obs[12] > t.success_depth_fraction and not overload)
+        out = self._out_of_workspace(state.pose)
+        terms = reward_terms(obs[10], state.wrench, action[3:], t)  # eq. (10)
+        overload_ends = overload and self.on_overload == "recover"
+        terms["end"] = terminal_reward(success, overload_ends, out)  # eq. (11)
+        terminated = success or out or overload_ends
+        truncated = not terminated and self._steps >= t.max_steps
+        self._pending_overload = overload and not (success or out)
+        if success or out or truncated:
+            self._recoveries_in_a_row = 0
+        self._last = state
+        info = self._info(obs, state) | {"success": success, "overload": overload, "out_of_workspace": out,
+                                         "lppr_active": lppr_active, "reward_terms": terms}
+        return obs, float(sum(terms.values())), terminated, truncated, info
+
+    # --- sensing -----------------------------------------------------------------------------
+    def _observation(self, state: RobotState, before: RobotState) -> np.ndarray:
+        """Eq. (8): e, f, Δf, Δx, ξ (ξ counted only while the tip is between the walls, below the mouth)."""
+        x, y = state.pose[0], state.pose[1]
+        inside = abs(x) < 0.5 * self.task.hole_width_mm * 1e-3 and y < 0
+        depth = min(1.0, -y / self.task.hole_depth) if inside else 0.0
+        return np.concatenate([state.reference - state.pose, state.wrench, state.wrench - before.wrench,
+                               state.pose - before.pose, [depth]])
+
+    def _out_of_workspace(self, pose: np.ndarray) -> bool:
+        t = self.task
+        return bool(abs(pose[0]) > t.workspace_lateral_mm * 1e-3 or pose[1] > t.workspace_above_mm * 1e-3
+                    or abs(pose[2]) > math.radians(t.workspace_angle_deg))
+
+    def _info(self, obs: np.ndarray, state: RobotState) -> dict:
+        return {"success": False, "overload": False, "out_of_workspace": False, "lppr_active": False,
+                "clipped": False, "sim_error": None, "depth_mm": float(obs[12] * self.task.hole_depth_mm),
+                "pose": state.pose, "reference": state.reference, "stiffness": state.stiffness,
+                "wrench": state.wrench, "reward_terms": {}}
+
+    # --- the rest of RobotBackend --------------------------------------------------------------
+    def hold(self) -> None:
+        self.robot.hold()
+
+    def state(self) -> RobotState:
+        return self.robot.read_state()
+
+    def close(self) -> None:
+        self.robot.close()
