@@ -323,7 +323,8 @@ batches = st.tuples(st.sampled_from(MODES), st.lists(recipes, min_size=100, max_
 
 
 def test_fuzz_10000_malformed_messages_get_typed_errors_and_the_server_survives():
-    server = SimServer(port=0, token=TOKEN, message_timeout=2.0).start()
+    # the fuzzer overruns the budget before hello from loopback on purpose: it must not be refused on arrival
+    server = SimServer(port=0, token=TOKEN, message_timeout=2.0, max_failed_per_s=10**6).start()
     stats = {"messages": 0, "errors": 0, "closed": 0}
     codes: set[str] = set()
 
@@ -567,8 +568,8 @@ def test_second_learner_is_refused_while_one_is_active(server):
     first.reset(seed=0)
     t0 = time.monotonic()
     with pytest.raises(RobotBusyError, match="another learner"):
-        RemotePegInHoleEnv(server.url)
-    assert time.monotonic() - t0 < 2.0  # refused after the 0.5 s busy grace, not retried for connect_timeout
+        RemotePegInHoleEnv(server.url, busy_timeout=0)
+    assert time.monotonic() - t0 < 2.0  # refused after the 0.5 s busy grace, not retried (busy_timeout=0)
     raw = Raw(server.address)
     reply = raw.request({"type": "hello", "version": 1})
     assert reply["code"] == "busy" and reply["fatal"]
