@@ -158,10 +158,13 @@ def test_failed_recovery_still_reports_its_lppr_event():
 
 
 def test_mge_rejects_unknown_planner_settings():
-    from vcskill.agents.mge import ModelGuidedExploration
+    from vcskill.agents.mge import make_guide
+    from vcskill.planning.settings import EXPLORATION, guide_model
 
-    with pytest.raises(ValueError, match="settings"):
-        ModelGuidedExploration(TaskConfig(), settings="exploraton")
+    with pytest.raises(ValueError, match="exploraton"):
+        make_guide(TaskConfig(), planner="exploraton")
+    with pytest.raises(ValueError, match="eta_mode"):
+        guide_model(TaskConfig(), EXPLORATION, eta_mode="sometimes")
 
 
 def test_render_contact_sheet_is_side_by_side(tmp_path):

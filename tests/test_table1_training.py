@@ -69,7 +69,7 @@ def test_training_tuples_exclude_lppr_steps():
     e' = e + Δx_d − Δx' (eq. 8) — while LPPR steps (reference pulled by eq. 5) are absent."""
     task = TaskConfig(force_limit_xy_N=2.0, torque_limit_Nm=0.25, max_steps=15)
     records = []
-    overrides = {"task": task, "on_overload": "continue", "eval_every": 0, "noise_sigma": 1.0}
+    overrides = {"task": task, "on_overload": "continue", "run": {"eval_every": 0}, "learner": {"noise_sigma": 1.0}}
     episodes = collect_training_run("ddpg", 3, episodes=3, overrides=overrides, on_episode=records.append)
     assert sum(r.skipped for r in records) > 0, "the test needs LPPR steps"
     assert [len(e.s) for e in episodes] == [r.length - r.skipped for r in records if r.length > r.skipped]

@@ -172,6 +172,8 @@ def make_guide(task: TaskConfig, planner: str = "exploration", eta: str = "onlin
                upright_above_deg: float = 0.0) -> Guide:
     """The guide of a ``GuideConfig``: the MPC of ``planner`` (PLANNERS), after the upright guide if
     ``upright_above_deg`` > 0."""
+    if planner not in PLANNERS:
+        raise ValueError(f"planner: must be one of {', '.join(PLANNERS)}, got {planner!r}")
     mpc = MPCGuide(task, PLANNERS[planner], eta)
     return GuideSequence([UprightGuide(task, upright_above_deg), mpc]) if upright_above_deg > 0 else mpc
 

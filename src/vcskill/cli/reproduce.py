@@ -45,7 +45,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"comma-separated methods (default {','.join(DEFAULT_METHODS)})")
     parser.add_argument("--angles", default="0:9", help="table2: |e_w| in degrees, A:B[:STEP] or A,B,C (default 0:9)")
     parser.add_argument("--eval-every", type=int, default=5,
-                        help="deterministic evaluation every N episodes during training (default 5)")
+                        help="deterministic evaluation every N episodes during training (default 5; 0 also turns "
+                             "off the actor freeze and the best-policy delivery, which act on it)")
     parser.add_argument("--workers", type=int, default=default_workers(),
                         help=f"local worker processes (default: cores = {default_workers()})")
     parser.add_argument("--ray", metavar="ADDRESS", default=None,

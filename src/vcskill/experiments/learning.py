@@ -64,9 +64,11 @@ def job_config(params: dict):
     from vcskill.agents.config import TrainConfig, merge_changes
 
     method, variant = VARIANTS.get(params["method"], (params["method"], {}))
+    run = {"tensorboard": False, "eval_every": params.get("eval_every", 5)}
+    if not run["eval_every"]:  # no evaluations: nothing for the freeze and the best policy to act on
+        run.update(freeze_actor=False, keep_best_policy=False)
     changes = merge_changes(merge_changes(variant, params.get("overrides", {})),
-                     {"method": method, "seed": params["seed"], "episodes": params["episodes"],
-                      "run": {"tensorboard": False, "eval_every": params.get("eval_every", 5)}})
+                            {"method": method, "seed": params["seed"], "episodes": params["episodes"], "run": run})
     return TrainConfig.from_preset("default", changes)
 
 
