@@ -102,11 +102,6 @@ def make_algorithm(config: TrainConfig, observation_space, action_space, logger:
         device="cpu",
         verbose=0,
     )
-    if config.n_step_returns > 1:
-        from vcskill.agents.nstep import NStepMixedReplayBuffer
-
-        kwargs["replay_buffer_class"] = NStepMixedReplayBuffer
-        kwargs["replay_buffer_kwargs"].update(n_steps=config.n_step_returns, gamma=config.gamma)
     if config.algorithm == "sac":
         kwargs["target_entropy"] = -float(np.prod(action_space.shape))  # SB3's "auto", which reads self.env
     policy = "MlpPolicy"
@@ -117,8 +112,7 @@ def make_algorithm(config: TrainConfig, observation_space, action_space, logger:
     model = cls(policy, None, _init_setup_model=False, **kwargs)
     if config.algorithm != "sac":
         model.bc_weight = float(config.bc_weight)
-        model.bc_mpc_share = float(config.bc_mpc_share)  # the demo buffer is attached by the training loop
-        model.bc_guide_share = float(config.bc_guide_share)
+        model.bc_guide_share = float(config.bc_guide_share)  # the demo buffer is attached by the training loop
     model.observation_space = observation_space
     model.action_space = action_space
     model.n_envs = 1

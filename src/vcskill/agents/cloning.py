@@ -24,6 +24,8 @@ import numpy as np
 import torch as th
 from torch.nn import functional as F
 
+from vcskill.agents.update import Networks, OwnUpdate
+
 SOURCES = {"mpc": 0, "self": 1, "guide": 2}
 """Where a demonstration comes from: a stored step the MPC (or MGE's guide) executed, a stored step
 of the actor's own successful episode, or the upright guide's label for a state the actor visited."""
@@ -57,11 +59,10 @@ class DemoBuffer:
         self.pos = (self.pos + 1) % self.capacity
         self.full = self.full or self.pos == 0
 
-    def sample(self, n: int, mpc_share: float = 0.0, guide_share: float = 0.0) -> tuple[th.Tensor, th.Tensor]:
-        """n rows, uniform over the buffer; with ``mpc_share`` > 0 (and both sources present)
-        exactly round(mpc_share · n) of them from the MPC's demonstrations, the rest from own
-        successes; with ``guide_share`` > 0 (and guide labels present) round(guide_share · n) rows
-        are guide labels and the rest are drawn uniformly from the other rows (mpc_share then unused)."""
+    def sample(self, n: int, guide_share: float = 0.0) -> tuple[th.Tensor, th.Tensor]:
+        """n rows, uniform over the buffer; with ``guide_share`` > 0 (and guide labels present, and
+        other rows too) round(guide_share · n) rows are guide labels and the rest are drawn
+        uniformly from the other rows."""
         source = self.source[:self.size()]
         guide = np.flatnonzero(source == SOURCES["guide"]) if guide_share > 0 else np.empty(0, dtype=int)
         if len(guide) and len(guide) < len(source):
@@ -69,25 +70,28 @@ class DemoBuffer:
             others = np.flatnonzero(source != SOURCES["guide"])
             index = np.concatenate([guide[self.rng.integers(0, len(guide), size=k)],
                                     others[self.rng.integers(0, len(others), size=n - k)]])
-        elif mpc_share <= 0:
-            index = self.rng.integers(0, self.size(), size=n)
         else:
-            mpc, own = np.flatnonzero(source == 0), np.flatnonzero(source == 1)
-            if len(mpc) == 0 or len(own) == 0:
-                index = self.rng.integers(0, self.size(), size=n)
-            else:
-                k = int(round(mpc_share * n))
-                index = np.concatenate([mpc[self.rng.integers(0, len(mpc), size=k)],
-                                        own[self.rng.integers(0, len(own), size=n - k)]])
+            index = self.rng.integers(0, self.size(), size=n)
         return th.as_tensor(self.obs[index]), th.as_tensor(self.actions[index])
 
 
-class BehaviourCloningMixin:
-    """DDPG/TD3 ``train`` with the normalized-Q + BC actor loss while ``bc_weight`` > 0 and
-    ``demo_buffer`` holds data; otherwise SB3's own ``train``, call for call."""
+def bc_actor_loss(nets: Networks, obs: th.Tensor, demo_obs: th.Tensor, demo_actions: th.Tensor,
+                  bc_weight: float) -> tuple[th.Tensor, dict[str, th.Tensor]]:
+    """L_actor = −mean Q₁(s, μ(s)) / mean|Q₁(s, μ(s))| + bc_weight · mean ‖μ(s_d) − a_d‖² (module
+    docstring; the norm's scale is not differentiated, and floored at 1e-6); also the cloning term.
+
+    ``mean ‖·‖²`` is the mean over rows and action entries (``F.mse_loss``)."""
+    q = nets.q1(obs, nets.actor(obs))
+    q_term = -q.mean() / q.abs().mean().detach().clamp_min(1e-6)
+    bc_loss = F.mse_loss(nets.actor(demo_obs), demo_actions)
+    return q_term + bc_weight * bc_loss, {"bc_loss": bc_loss}
+
+
+class BehaviourCloningMixin(OwnUpdate):
+    """Our DDPG/TD3 update (:class:`~vcskill.agents.update.OwnUpdate`) with :func:`bc_actor_loss`
+    while ``bc_weight`` > 0 and ``demo_buffer`` holds data; otherwise SB3's actor loss."""
 
     bc_weight: float = 0.0
-    bc_mpc_share: float = 0.0
     bc_guide_share: float = 0.0
     demo_buffer: DemoBuffer | None = None
 
@@ -97,52 +101,9 @@ class BehaviourCloningMixin:
     def _bc_active(self) -> bool:
         return self.bc_weight > 0 and self.demo_buffer is not None and self.demo_buffer.size() > 0
 
-    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+    def actor_loss(self, nets: Networks, obs: th.Tensor) -> tuple[th.Tensor, dict[str, th.Tensor]]:
         if not self._bc_active():
-            return super().train(gradient_steps, batch_size)
-        # SB3 TD3.train (stable-baselines3 2.x), the actor loss replaced; everything else as SB3.
-        from stable_baselines3.common.utils import polyak_update
-
-        self.policy.set_training_mode(True)
-        self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
-        actor_losses, critic_losses, bc_losses = [], [], []
-        for _ in range(gradient_steps):
-            self._n_updates += 1
-            replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
-            discounts = replay_data.discounts if getattr(replay_data, "discounts", None) is not None else self.gamma
-            with th.no_grad():
-                noise = replay_data.actions.clone().data.normal_(0, self.target_policy_noise)
-                noise = noise.clamp(-self.target_noise_clip, self.target_noise_clip)
-                next_actions = (self.actor_target(replay_data.next_observations) + noise).clamp(-1, 1)
-                next_q_values = th.cat(self.critic_target(replay_data.next_observations, next_actions), dim=1)
-                next_q_values, _ = th.min(next_q_values, dim=1, keepdim=True)
-                target_q_values = replay_data.rewards + (1 - replay_data.dones) * discounts * next_q_values
-            current_q_values = self.critic(replay_data.observations, replay_data.actions)
-            critic_loss = sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values)
-            critic_losses.append(critic_loss.item())
-            self.critic.optimizer.zero_grad()
-            critic_loss.backward()
-            self.critic.optimizer.step()
-
-            if self._n_updates % self.policy_delay == 0:
-                q = self.critic.q1_forward(replay_data.observations, self.actor(replay_data.observations))
-                q_term = -q.mean() / q.abs().mean().detach().clamp_min(1e-6)
-                demo_obs, demo_actions = self.demo_buffer.sample(batch_size, self.bc_mpc_share, self.bc_guide_share)
-                bc_loss = F.mse_loss(self.actor(demo_obs), demo_actions)
-                actor_loss = q_term + self.bc_weight * bc_loss
-                actor_losses.append(actor_loss.item())
-                bc_losses.append(bc_loss.item())
-                self.actor.optimizer.zero_grad()
-                actor_loss.backward()
-                self.actor.optimizer.step()
-                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
-                polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
-                polyak_update(self.critic_batch_norm_stats, self.critic_batch_norm_stats_target, 1.0)
-                polyak_update(self.actor_batch_norm_stats, self.actor_batch_norm_stats_target, 1.0)
-
-        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        if actor_losses:
-            self.logger.record("train/actor_loss", np.mean(actor_losses))
-            self.logger.record("train/bc_loss", np.mean(bc_losses))
-        self.logger.record("train/critic_loss", np.mean(critic_losses))
+            return super().actor_loss(nets, obs)
         self.logger.record("train/demo_size", self.demo_buffer.size())
+        demo_obs, demo_actions = self.demo_buffer.sample(len(obs), self.bc_guide_share)
+        return bc_actor_loss(nets, obs, demo_obs, demo_actions, self.bc_weight)

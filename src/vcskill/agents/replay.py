@@ -68,6 +68,20 @@ class MixedReplayBuffer(ReplayBuffer):
             rewards=th.cat([real.rewards, imagined.rewards]),
         )
 
+    def _get_samples(self, batch_inds: np.ndarray, env=None) -> ReplayBufferSamples:
+        """SB3's ``_get_samples``, for one env without normalization as plain indexing (its
+        ``randint(0, 1)`` env index draws nothing from numpy's RNG) and no second copy."""
+        if self.n_envs != 1 or self.optimize_memory_usage or env is not None:
+            return super()._get_samples(batch_inds, env=env)
+        dones = self.dones[batch_inds, 0] * (1 - self.timeouts[batch_inds, 0])  # timeouts are not terminal
+        return ReplayBufferSamples(
+            observations=th.from_numpy(self.observations[batch_inds, 0]),
+            actions=th.from_numpy(self.actions[batch_inds, 0]),
+            next_observations=th.from_numpy(self.next_observations[batch_inds, 0]),
+            dones=th.from_numpy(dones.reshape(-1, 1)),
+            rewards=th.from_numpy(self.rewards[batch_inds, 0].reshape(-1, 1)),
+        )
+
     def real_transitions(self) -> dict[str, np.ndarray]:
         """The stored real transitions, oldest first: obs (N, 13), next_obs, actions (N, 6), rewards, dones."""
         return _contents(self)
