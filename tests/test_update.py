@@ -33,9 +33,10 @@ def _model(method: str, symmetric: bool, bc_weight: float = 0.0, seed: int = 3):
     model = make_algorithm(config, OBS, ACT)
     rng = np.random.default_rng(0)  # the same contents in every model's buffer
     for _ in range(400):
-        model.replay_buffer.add(rng.normal(size=(1, 13)).astype(np.float32), rng.normal(size=(1, 13)).astype(np.float32),
-                                rng.uniform(-1, 1, (1, 6)).astype(np.float32), rng.normal(size=1).astype(np.float32),
-                                rng.random(1) < 0.1, [{"TimeLimit.truncated": bool(rng.random() < 0.05)}])
+        obs, next_obs = rng.normal(size=(2, 1, 13)).astype(np.float32)
+        model.replay_buffer.add(obs, next_obs, rng.uniform(-1, 1, (1, 6)).astype(np.float32),
+                                rng.normal(size=1).astype(np.float32), rng.random(1) < 0.1,
+                                [{"TimeLimit.truncated": bool(rng.random() < 0.05)}])
     return model
 
 

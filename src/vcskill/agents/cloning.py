@@ -82,7 +82,9 @@ def bc_actor_loss(nets: Networks, obs: th.Tensor, demo_obs: th.Tensor, demo_acti
 
     ``mean ‖·‖²`` is the mean over rows and action entries (``F.mse_loss``)."""
     q = nets.q1(obs, nets.actor(obs))
-    q_term = -q.mean() / q.abs().mean().detach().clamp_min(1e-6)
+    with th.no_grad():
+        scale = q.abs().mean().clamp_min(1e-6)
+    q_term = -q.mean() / scale
     bc_loss = F.mse_loss(nets.actor(demo_obs), demo_actions)
     return q_term + bc_weight * bc_loss, {"bc_loss": bc_loss}
 

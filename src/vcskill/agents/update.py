@@ -75,8 +75,13 @@ def _flat(module) -> bool:
             and len(space.shape) == 1 and space.dtype == np.float32)
 
 
-def _actor_function(actor) -> Callable[[th.Tensor], th.Tensor]:
-    """μ(s) of an SB3 TD3 ``Actor`` (or our :class:`SymmetricActor`), the same operations as its forward."""
+def _actor_function(actor, no_grad: bool = False) -> Callable[[th.Tensor], th.Tensor]:
+    """μ(s) of an SB3 TD3 ``Actor`` (or our :class:`SymmetricActor`), the same operations as its forward.
+
+    ``no_grad`` (a target network): the symmetric actor's two passes, μ(s) and μ(M s), run as one
+    pass over both batches — row for row the same floats (a matrix product's rows do not depend
+    on the other rows), which is not so for the gradients of the weights, hence not with grad.
+    """
     ops = _layers(actor.mu) if _flat(actor) else None
     if ops is None or type(actor) not in (Actor, SymmetricActor):
         return actor
@@ -84,7 +89,14 @@ def _actor_function(actor) -> Callable[[th.Tensor], th.Tensor]:
         return lambda obs: _run(ops, obs)
     obs_sign = th.as_tensor(OBS_SIGN[: actor.observation_space.shape[0]])
     act_sign = th.as_tensor(ACT_SIGN)
-    return lambda obs: 0.5 * (_run(ops, obs) + _run(ops, obs * obs_sign) * act_sign)
+    if not no_grad:
+        return lambda obs: 0.5 * (_run(ops, obs) + _run(ops, obs * obs_sign) * act_sign)
+
+    def both(obs: th.Tensor) -> th.Tensor:
+        direct, mirrored = _run(ops, th.cat([obs, obs * obs_sign])).split(len(obs))
+        return 0.5 * (direct + mirrored * act_sign)
+
+    return both
 
 
 def _critic_function(critic) -> Callable[[th.Tensor, th.Tensor], tuple[th.Tensor, ...]]:
@@ -105,7 +117,7 @@ class Networks:
     def __init__(self, policy):
         self.policy = policy
         self.actor = _actor_function(policy.actor)
-        self.actor_target = _actor_function(policy.actor_target)
+        self.actor_target = _actor_function(policy.actor_target, no_grad=True)
         self.critic = _critic_function(policy.critic)
         self.critic_target = _critic_function(policy.critic_target)
         self.n_critics = len(policy.critic.q_networks)
