@@ -14,13 +14,16 @@ SB3 2.x does it:
 
 The results are bitwise those of SB3's ``train`` (``tests/test_update.py`` checks it against
 SB3's own with ``bc_weight`` = 0): the same RNG draws, the same float32 operations in the same
-order, Adam's single-tensor arithmetic. What is saved is Python overhead only: the networks run as
-``F.linear``/activation calls on their own parameters (:class:`Networks`) instead of through
-``nn.Module`` calls and SB3's feature extraction (a no-op for flat Box observations), the Adam step
-and the Polyak average use ``torch._foreach_*`` over cached lists (on CPU these loop over the same
-per-tensor kernels), the actor's backward pass skips the critic's weight gradients (SB3 computes
-them and the next ``zero_grad`` drops them), one critic skips the ``min`` over critics, and the
-learning rates are set once per call.
+order, Adam's single-tensor arithmetic. What is saved is overhead and work whose result is
+dropped: the networks run as ``F.linear``/activation calls on their own parameters
+(:class:`Networks`) instead of through ``nn.Module`` calls and SB3's feature extraction (a no-op
+for flat Box observations); the Adam step and the Polyak average use ``torch._foreach_*`` over the
+parameter lists (on CPU these loop over the same per-tensor kernels); the actor's backward pass
+stops at the actor (SB3's also fills the critic's gradients, which the next ``zero_grad`` drops);
+one critic skips the ``min`` over critics; the symmetric target actor makes its two passes as one;
+the replay minibatch is indexed without SB3's copies (:class:`~vcskill.agents.replay.MixedReplayBuffer`).
+Not bitwise, so not done: one pass for the symmetric actor's two (and the cloning rows) with grad,
+where the weight gradient is then one sum over all rows instead of a sum of per-pass sums.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ from stable_baselines3.common.utils import polyak_update
 from stable_baselines3.td3.policies import Actor
 from torch import nn
 from torch.nn import functional as F
+from torch.optim import optimizer as optimizer_module
 
 from vcskill.agents.symmetry import ACT_SIGN, OBS_SIGN, SymmetricActor
 
@@ -104,7 +108,12 @@ def _critic_function(critic) -> Callable[[th.Tensor, th.Tensor], tuple[th.Tensor
     nets = [_layers(q_net) for q_net in critic.q_networks]
     if not _flat(critic) or any(ops is None for ops in nets):
         return critic
-    return lambda obs, actions: tuple(_run(ops, x) for x in [th.cat([obs, actions], dim=1)] for ops in nets)
+
+    def q_values(obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
+        x = th.cat([obs, actions], dim=1)
+        return tuple(_run(ops, x) for ops in nets)
+
+    return q_values
 
 
 class Networks:
@@ -162,10 +171,12 @@ def adam_step(optimizer: th.optim.Optimizer) -> None:
 
 
 def _hooked(optimizer) -> bool:
-    from torch.optim.optimizer import _global_optimizer_post_hooks, _global_optimizer_pre_hooks
-
-    return bool(optimizer._optimizer_step_pre_hooks or optimizer._optimizer_step_post_hooks
-                or _global_optimizer_pre_hooks or _global_optimizer_post_hooks)
+    """Whether step hooks are registered (``step()`` runs them; we would not)."""
+    hooks = [getattr(optimizer, "_optimizer_step_pre_hooks", None),
+             getattr(optimizer, "_optimizer_step_post_hooks", None),
+             getattr(optimizer_module, "_global_optimizer_pre_hooks", None),
+             getattr(optimizer_module, "_global_optimizer_post_hooks", None)]
+    return any(hook is None or len(hook) > 0 for hook in hooks)  # unknown (another torch): assume hooks
 
 
 def polyak(params: list[th.Tensor], targets: list[th.Tensor], tau: float) -> None:
