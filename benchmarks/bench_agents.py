@@ -12,8 +12,9 @@ the 10 fixed starts. Not a test.
 It also splits each run's loop time per env step into simulation (``env.step``), MPC planning
 (MGE's ``plan``), gradient updates (the learner's ``train``) and the rest, and sets the gradient
 time beside that of SB3's plain ``TD3(...).learn`` in the same process (--sb3-steps env steps on a
-stand-in env with the same spaces, net_arch 64-64, batch 100, train_freq 1): a ratio, which the
-machine's speed cancels from (target: default MGE ≤ 1.5 ms/step where SB3's TD3 takes ≈ 2.7).
+stand-in env with the same spaces, net_arch 64-64, batch 100, train_freq 1; run before and after
+each method, the mean of the two): a ratio, from which the machine's speed cancels (target:
+default MGE ≤ 1.5 ms/step where SB3's TD3 takes ≈ 2.7, a ratio ≤ 0.55).
 """
 
 from __future__ import annotations
@@ -97,7 +98,6 @@ def sb3_td3_grad_ms(steps: int, seed: int = 0) -> float:
 
 
 def _print_tables(args, root: Path, rows: list[dict], sb3_runs: list[float]) -> None:
-    sb3_ms = float(np.mean(sb3_runs)) if sb3_runs else None
     base = next((r["loop_s"] for r in rows if r["method"] == "ddpg"), None)
     print(f"\n{args.episodes} episodes, seed {args.seed}, preset {args.preset}, one process, torch 1 thread; "
           f"runs in {root}")
@@ -107,20 +107,20 @@ def _print_tables(args, root: Path, rows: list[dict], sb3_runs: list[float]) -> 
         ratio = f"{r['loop_s'] / base:.2f}" if base else "-"
         print(f"{r['method']:>8} {r['loop_s']:8.1f} {ratio:>7} {r['steps']:6d} {r['successes']:5d} {r['overloads']:6d}"
               f" {str(r['to_90_rolling'] or '-'):>9} {str(r['to_90_eval'] or '-'):>9} {str(r['final_eval']):>10}")
-    print("\nper env step [ms] (evaluations included in sim when --eval-every > 0); grad/SB3: the gradient time "
-          "over SB3 TD3.learn's in this run")
-    print(f"{'method':>8} {'sim':>6} {'mpc':>6} {'grad':>6} {'rest':>6} {'total':>6} {'grad/SB3':>8}")
+    print("\nper env step [ms] (evaluations included in sim when --eval-every > 0); SB3: the gradient time of SB3's "
+          f"TD3.learn ({args.sb3_steps} steps, net_arch 64-64, batch 100, train_freq 1), the mean of its runs just "
+          "before and after this method's; grad/SB3 their ratio")
+    print(f"{'method':>8} {'sim':>6} {'mpc':>6} {'grad':>6} {'rest':>6} {'total':>6} {'SB3':>6} {'grad/SB3':>8}")
     for r in rows:
         split = r["ms_per_step"]
         total = 1e3 * r["loop_s"] / r["steps"]
         known = sum(split.get(k, 0.0) for k in ("sim", "mpc", "grad"))
-        ratio = f"{split.get('grad', 0.0) / sb3_ms:8.2f}" if sb3_ms else f"{'-':>8}"
+        sb3 = r.get("sb3_td3_grad_ms")
+        ratio = f"{sb3:6.2f} {split.get('grad', 0.0) / sb3:8.2f}" if sb3 else f"{'-':>6} {'-':>8}"
         print(f"{r['method']:>8} " + " ".join(f"{split.get(k, 0.0):6.2f}" for k in ("sim", "mpc", "grad"))
               + f" {total - known:6.2f} {total:6.2f} {ratio}")
-    if sb3_ms:
-        print(f"{'SB3 TD3':>8} {'':>6} {'':>6} {sb3_ms:6.2f} {'':>6} {'':>6} {1.0:8.2f}   "
-              f"(TD3.learn, {args.sb3_steps} steps, net_arch 64-64, batch 100, train_freq 1; the mean of "
-              f"{' and '.join(f'{ms:.2f}' for ms in sb3_runs)} before and after the runs)")
+    if sb3_runs:
+        print("SB3 TD3.learn gradient ms/step, in order: " + " ".join(f"{ms:.2f}" for ms in sb3_runs))
 
 
 def main() -> None:
@@ -137,7 +137,7 @@ def main() -> None:
                         help="env steps of the SB3 TD3 reference (0: skip it)")
     args = parser.parse_args()
     th.set_num_threads(1)
-    sb3_runs = [sb3_td3_grad_ms(args.sb3_steps, args.seed)] if args.sb3_steps else []  # before and after ours
+    sb3_runs = [sb3_td3_grad_ms(args.sb3_steps, args.seed)] if args.sb3_steps else []
     _time_learners()
 
     root = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="vcskill-bench-"))
@@ -158,9 +158,10 @@ def main() -> None:
             final_eval=next((r.eval_success for r in reversed(records) if r.eval_success is not None), None),
             ms_per_step={k: 1e3 * v / records[-1].total_steps for k, v in SPENT.items()},
         ))
+        if args.sb3_steps:  # SB3's reference again, so that each run sits between two of them
+            sb3_runs.append(sb3_td3_grad_ms(args.sb3_steps, args.seed))
+            rows[-1]["sb3_td3_grad_ms"] = 0.5 * (sb3_runs[-2] + sb3_runs[-1])
         print(json.dumps(rows[-1]), flush=True)
-    if args.sb3_steps:
-        sb3_runs.append(sb3_td3_grad_ms(args.sb3_steps, args.seed))
     _print_tables(args, root, rows, sb3_runs)
     if args.json:
         Path(args.json).write_text(json.dumps(dict(rows=rows, sb3_td3_grad_ms=sb3_runs), indent=2))
