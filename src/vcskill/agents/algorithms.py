@@ -2,8 +2,9 @@
 
 SB3 gives every optimizer of an algorithm the one ``learning_rate``; the paper trains the actor
 at 3e−4 and the critic at 1e−4 (§IV.A). :class:`SplitLearningRate` keeps two rates, sets them on
-the optimizers when the model is built (and loaded) and in ``_update_learning_rate``, which SB3's
-``train`` calls before each batch of gradient steps. The replay buffer is always a
+the optimizers when the model is built (and loaded) and in ``_update_learning_rate``, which
+``train`` (ours for DDPG/TD3, :mod:`vcskill.agents.update`; SB3's for SAC) calls before each batch
+of gradient steps. The replay buffer is always a
 :class:`~vcskill.agents.replay.MixedReplayBuffer` (with ``synthetic_ratio`` 0 unless ImR).
 """
 
@@ -60,11 +61,13 @@ class SplitLearningRate:
 
 
 class PaperDDPG(SplitLearningRate, BehaviourCloningMixin, DDPG):
-    """DDPG (Lillicrap et al.) as SB3 builds it: TD3 with one critic, no target smoothing, no delay."""
+    """DDPG (Lillicrap et al.) as SB3 builds it: TD3 with one critic, no target smoothing, no delay;
+    our update with the cloning term (:class:`~vcskill.agents.cloning.BehaviourCloningMixin`)."""
 
 
 class SplitTD3(SplitLearningRate, BehaviourCloningMixin, TD3):
-    """SB3 TD3 (twin critics, delayed actor, target smoothing) with split learning rates."""
+    """SB3 TD3 (twin critics, delayed actor, target smoothing) with split learning rates; our update
+    with the cloning term (:class:`~vcskill.agents.cloning.BehaviourCloningMixin`)."""
 
 
 class SplitSAC(SplitLearningRate, SAC):

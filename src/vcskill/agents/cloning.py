@@ -4,10 +4,11 @@ The MPC episodes of MGE (Algorithm 1, episodes ≤ I) are demonstrations the act
 actor loss of DDPG/TD3 becomes (Fujimoto & Gu 2021, TD3+BC, with λ = 1/mean|Q| and
 ``bc_weight`` = 1/α):
 
-    L_actor = −mean Q(s, μ(s)) / mean|Q(s, μ(s))|  +  bc_weight · mean ‖μ(s_d) − a_d‖²
+    L_actor = −mean Q(s, μ(s)) / mean|Q(s, μ(s))|  +  bc_weight · mean (μ(s_d) − a_d)²
 
-on an ordinary replay minibatch s and a separate minibatch (s_d, a_d) of the
-:class:`DemoBuffer`. The Q normalization makes the weight scale-free, so the cloning neither
+on an ordinary replay minibatch s and a separate minibatch (s_d, a_d) of the :class:`DemoBuffer`
+(Q the first critic; the scale mean|Q| held constant and floored at 1e-6; the second mean over
+rows and action entries): :func:`bc_actor_loss`. The Q normalization makes the weight scale-free, so the cloning neither
 drowns in nor dominates a critic whose values grow during training. No Q-filter: the early
 critic rates its own corner action above the MPC's (issue 11), so a filter drops good samples.
 
@@ -77,10 +78,12 @@ class DemoBuffer:
 
 def bc_actor_loss(nets: Networks, obs: th.Tensor, demo_obs: th.Tensor, demo_actions: th.Tensor,
                   bc_weight: float) -> tuple[th.Tensor, dict[str, th.Tensor]]:
-    """L_actor = −mean Q₁(s, μ(s)) / mean|Q₁(s, μ(s))| + bc_weight · mean ‖μ(s_d) − a_d‖² (module
-    docstring; the norm's scale is not differentiated, and floored at 1e-6); also the cloning term.
+    """The actor loss with cloning (module docstring) on replay rows s and demonstrations (s_d, a_d):
 
-    ``mean ‖·‖²`` is the mean over rows and action entries (``F.mse_loss``)."""
+        L = −mean Q₁(s, μ(s)) / max(mean |Q₁(s, μ(s))|, 1e-6) + bc_weight · mean (μ(s_d) − a_d)²
+
+    the scale max(…) held constant (no gradient through it), the second mean over rows and action
+    entries (``F.mse_loss``). Returns L and {"bc_loss": that mean square}."""
     q = nets.q1(obs, nets.actor(obs))
     with th.no_grad():
         scale = q.abs().mean().clamp_min(1e-6)
