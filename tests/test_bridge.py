@@ -8,8 +8,6 @@ import math
 import os
 import random
 import socket
-import subprocess
-import sys
 import threading
 import time
 
@@ -18,6 +16,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from tests.conftest import serve_sim_process
 
 import vcskill  # noqa: F401  (registers the env)
 from vcskill.bridge.client import RemotePegInHoleEnv
@@ -717,19 +716,11 @@ def test_client_argument_errors(server):
 
 
 def test_serve_sim_command_end_to_end():
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "vcskill.cli", "serve-sim", "--port", "0", "--log-level", "WARNING"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )
-    try:
-        line = proc.stdout.readline()
-        assert "tcp://127.0.0.1:" in line, (line, proc.stderr.read() if proc.poll() is not None else "")
-        url = line.split()[line.split().index("on") + 1]
+    with serve_sim_process() as (proc, url):
         env = gym.make("vcskill/PegInHole2D-v0", robot=url)
         env.reset(seed=0)
         env.step(np.zeros(6, dtype=np.float32))
         env.close()
-    finally:
         proc.send_signal(2)  # SIGINT: clean shutdown
         assert proc.wait(timeout=10) == 0
 

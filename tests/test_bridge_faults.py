@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from tests.conftest import serve_sim_process
 
 from test_bridge import Raw, _reference_equals_pose, wait_until
 from vcskill.bridge.client import RemotePegInHoleEnv
@@ -304,12 +305,8 @@ def test_shutdown_with_a_learner_that_stopped_reading_is_bounded():
 
 
 def test_sigterm_with_a_peer_that_does_not_read_exits_within_the_bound():
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "vcskill.cli", "serve-sim", "--port", "0", "--log-level", "INFO"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )
-    try:
-        port = int(re.search(r"tcp://127\.0\.0\.1:(\d+)", proc.stdout.readline()).group(1))
+    with serve_sim_process("INFO") as (proc, url):
+        port = int(url.rsplit(":", 1)[1])
         sock = stuck_peer(("127.0.0.1", port))
         flood_without_reading(sock, 0.3)  # the server's buffer is not full yet: the blocked case is tested above
         watcher = Raw(("127.0.0.1", port))
@@ -324,10 +321,6 @@ def test_sigterm_with_a_peer_that_does_not_read_exits_within_the_bound():
         check_stream(sock)
         watcher.close()
         sock.close()
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
 
 
 # --- 6. the small items --------------------------------------------------------------------------
