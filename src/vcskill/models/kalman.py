@@ -140,7 +140,7 @@ class KalmanLocalModel(PriorAndFit):
         their own update would make z = ŝ'_prior + fit wrong at the very points fitted."""
         buffer = self.linear.buffer
         for row, x in enumerate(buffer.X):
-            buffer.Y[row] = self._next[row] - self.prior.mean(x[:OBS_DIM], x[OBS_DIM:])
+            buffer.Y[row] = self._next[row] - self.prior.mean(x[:OBS_DIM], x[OBS_DIM:])  # s' − ŝ'(13) for (12)
         self.linear.update_fitted()
 
     def reset(self) -> None:
