@@ -157,6 +157,13 @@ def test_failed_recovery_still_reports_its_lppr_event():
     assert env.events[0]["next"] is None  # a fresh start's first step is not the recovery's "next"
 
 
+def test_the_config_names_the_planners_and_eta_modes_that_exist():
+    from vcskill.agents import config
+    from vcskill.planning import settings
+
+    assert set(config.PLANNERS) == set(settings.PLANNERS) and config.ETA_MODES == settings.ETA_MODES
+
+
 def test_mge_rejects_unknown_planner_settings():
     from vcskill.agents.mge import make_guide
     from vcskill.planning.settings import EXPLORATION, guide_model

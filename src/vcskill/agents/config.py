@@ -43,6 +43,8 @@ METHODS: dict[str, tuple[str, str | None]] = {
     "imr-sac": ("sac", "imr"),
 }
 ON_OVERLOAD = ("recover", "continue")
+# The names of vcskill.planning.settings, repeated so that reading a config (and `vcskill --help`)
+# does not import the planner (scipy: ~0.9 s); tests/test_structure.py checks they agree.
 PLANNERS = ("exploration", "paper")
 """Names of the planner settings of ``vcskill.planning.settings.PLANNERS``."""
 ETA_MODES = ("constant", "online", "optimistic")
