@@ -1,7 +1,6 @@
 """Finding a hole that is off (issue 20): the spiral search baseline, MGE's search guide and the
 success-against-offset experiment. Deterministic episodes at the nominal friction 0.2."""
 
-import mujoco
 import numpy as np
 import pytest
 
@@ -10,7 +9,7 @@ from vcskill.agents.search import SearchGuide, SpiralSweep
 from vcskill.env import PegInHoleEnv
 from vcskill.experiments.baselines import GuideController, make_baseline
 from vcskill.rollout import Start, rollout
-from vcskill.task import TaskConfig, denormalize_action, normalize_obs
+from vcskill.task import TaskConfig, denormalize_action
 
 #: Far offsets at both tilt signs and upright: the mirror pairs (±θ, ±o) of the task's symmetry.
 FAR_STARTS = [Start(angle, offset) for offset in (-2.0, 2.0) for angle in (-3.0, 0.0, 3.0)]
@@ -55,37 +54,24 @@ def test_search_inserts_from_two_millimetres_off_at_both_tilts(name):
     assert not any(rollout(env, mpc, Start(0.0, offset)).success for offset in (-2.0, 2.0))
 
 
-def _tip(robot) -> np.ndarray:
-    """robot.tip_position of the current state: forward kinematics on a copy (``data.xpos`` is left
-    from before the last substep's integration, up to ~1e-7 m behind ``qpos``)."""
-    data = mujoco.MjData(robot.model)
-    data.qpos[:] = robot.data.qpos
-    mujoco.mj_kinematics(robot.model, data)
-    return data.xpos[mujoco.mj_name2id(robot.model, mujoco.mjtObj.mjOBJ_BODY, "peg"), :2].copy()
-
-
-def test_dead_reckoning_equals_the_tip_displacement():
-    """The guide's lateral position, integrated from the Δx entries only, is where the tip went (m)."""
-    env = PegInHoleEnv(TaskConfig(), normalized=False, dtype=np.float64)
+def test_the_guide_is_memoryless_so_its_demonstrations_are_a_policy():
+    """The search guide's answer to an observation does not depend on the observations before it:
+    the same states, replayed to a fresh guide one at a time and in reverse, get the same actions
+    (the property that lets the actor clone it; docs/search.md, "Learning the search")."""
+    env = PegInHoleEnv(TaskConfig())
     guide, search = _search_sequence(env.task)
-    errors, handled = [], []
+    seen = []
 
-    class Checked:
-        def reset(self):
-            guide.reset()
-            self.tip0 = _tip(env.robot)
-
+    class Logged(GuideController):
         def act(self, obs, info):
-            normalized = normalize_obs(obs, env.task)
-            handled.append(search.handles(normalized))
-            errors.append(search.position - (_tip(env.robot)[0] - self.tip0[0]))
-            return guide.act(normalized)
+            seen.append((np.asarray(obs).copy(), search.handles(obs), search.act(obs)))
+            return super().act(obs, info)
 
-    checked = Checked()
-    outcome = rollout(env, checked, Start(3.0, 1.5))
-    assert outcome.success and sum(handled) >= 5  # it searched: levelled and swept
-    assert abs(_tip(env.robot)[0] - checked.tip0[0]) > 1e-3  # the tip went over a millimetre
-    assert np.max(np.abs(errors)) < 1e-9
+    outcome = rollout(env, Logged(guide), Start(-3.0, 2.0))
+    assert outcome.success and sum(h for _, h, _ in seen) >= 2  # it searched
+    for obs, handled, action in reversed(seen):
+        fresh = SearchGuide(env.task)
+        assert fresh.handles(obs) == handled and np.array_equal(fresh.act(obs), action)
 
 
 def test_the_guide_hands_over_once_the_tip_is_inside_and_keeps_out_of_r_fitting():
@@ -123,24 +109,26 @@ def test_the_guide_hands_over_once_the_tip_is_inside_and_keeps_out_of_r_fitting(
     assert len(fed) == len(mpc_states) and all(np.array_equal(a, b) for a, b in zip(fed, mpc_states, strict=True))
 
 
-@pytest.mark.parametrize("angle", [-3.0, 3.0])
-def test_the_spring_moment_points_to_the_hole_and_the_guide_levels_the_peg(angle):
-    """At the first contact beside the hole sign(m_w) is the side of the hole (DESIGN.md); the
-    levelling leaves the peg within 0.4° of upright whether it rests on its low corner (the hole on
-    the high side) or on the edge by its bottom face (the low side over the hole)."""
+@pytest.mark.parametrize("angle", [-3.0, 0.0, 3.0])
+def test_the_spring_moment_points_to_the_hole_while_the_guide_searches(angle):
+    """Resting on the edge beside the hole, sign(m_w) is the side of the hole (DESIGN.md): in every
+    state the guide handles, from both offsets, it leads the reference towards the hole."""
     task = TaskConfig()
     env = PegInHoleEnv(task)
     guide, search = _search_sequence(task)
     for offset in (-1.5, 1.5):
         obs, _ = env.reset(options={"angle_deg": angle, "offset_mm": offset})
         guide.reset()
-        for _ in range(30):
-            action = guide.act(obs)
-            if search.levelled and search.hole_side != 0:
+        handled = 0
+        for _ in range(40):
+            if search.handles(obs):
+                handled += 1
+                assert np.sign(obs[5]) == np.sign(offset), (offset, handled)
+                assert np.sign(denormalize_action(search.act(obs), task)[0] + 0.0) in (0.0, np.sign(offset))
+            obs, _, terminated, truncated, _ = env.step(guide.act(obs))
+            if terminated or truncated:
                 break
-            obs, *_ = env.step(action)
-        assert search.hole_side == np.sign(offset)
-        assert abs(np.degrees(env.robot.pose[2])) < 0.4, (offset, np.degrees(env.robot.pose[2]))
+        assert handled >= 2
 
 
 def test_search_guide_labels_where_it_handles_like_the_upright_guide():
@@ -153,19 +141,21 @@ def test_search_guide_labels_where_it_handles_like_the_upright_guide():
     pressed[5] = 0.02 / task.force_limit[2]  # m_w > 0: the hole lies towards +x
     label = search.label(pressed)
     assert label is not None and np.allclose(label, search.act(pressed))
-    # ξ = 0 and m_w > 0: a peg on its low corner with the hole on its high side, +x: turn that side down
-    assert denormalize_action(label, task)[2] < 0
-    sweeping = SearchGuide(task, level=False)
-    assert denormalize_action(sweeping.label(pressed), task)[0] > 0  # the sweep starts towards the hole
+    physical = denormalize_action(label, task)
+    assert physical[0] == pytest.approx(1.2 * 2.0 / 1000.0 if 2.4e-3 <= task.step_limit[0] else task.step_limit[0])
+    assert physical[1] == pytest.approx(-2.0 / 2000.0) and physical[2] == 0  # press 2 N; the rotation stays
+    towards_minus = pressed.copy()
+    towards_minus[5] = -pressed[5]
+    assert denormalize_action(search.label(towards_minus), task)[0] < 0
     inside = pressed.copy()
     inside[12] = 2.0 / task.hole_depth_mm
     assert search.label(inside) is None
     stalled = in_air.copy()  # k_y = 0: no force, but the reference 0.5 mm below a pose that does not sink
     stalled[1] = -0.5e-3 / task.deviation_scale[1]
-    assert SearchGuide(task).handles(stalled)
+    assert search.handles(stalled)
     sinking = stalled.copy()  # the same, but the pose went down 0.5 mm in the last step: free space
     sinking[10] = -0.5e-3 / task.step_limit[1]
-    assert not SearchGuide(task).handles(sinking)
+    assert not search.handles(sinking)
     with pytest.raises(ValueError, match="pressed_N"):
         SearchGuide(task, press_N=1.0, pressed_N=1.0)
 
