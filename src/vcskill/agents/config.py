@@ -376,6 +376,13 @@ PRESETS: dict[str, dict] = {
     "full-range": {"task": {"train_angle_range_deg": 9.0, "observe_tilt": True},
                    "guide": {"upright_above_deg": 3.0, "eta": "optimistic"},
                    "cloning": {"self_imitation": False, "guide_share": 0.25, "weight": 0.6}},
+    # beyond the paper: a user's cell, not ours — a hole up to ±2 mm off, other clearances, an
+    # imperfect controller and sensor (issue 20; docs/search.md, "Learning the search")
+    "robust": {"task": {"observe_position": True, "hole_offset_range_mm": 2.0, "stiffness_error": 0.3,
+                        "hole_axis_deg": 1.0,
+                        "randomize": {"hole_width_mm": [23.02, 23.5], "force_noise_N": [0.0, 1.0]}},
+               "guide": {"search": True, "episodes": 20},
+               "cloning": {"self_imitation": False, "guide_share": 0.5, "weight": 1.0}},
 }
 
 #: preset name -> one line for --help: what it is and where it departs from the paper.
@@ -391,6 +398,10 @@ PRESET_HELP: dict[str, str] = {
     "full-range": "the default trained on tilts of ±9°. Departs from the paper as the default, and: the measured "
                   "tilt as a 14th input, an upright guide before the MPC with DAgger labels (cloning weight 0.6, "
                   "share 0.25, no self-imitation), the guide's online η capped at the constant",
+    "robust": "the default trained on other cells: hole offsets of ±2 mm, clearance U(0.02, 0.5) mm, force noise "
+              "U(0, 1) N, stiffness error ±30 %, hole axis ±1° per episode. Departs from the paper as the default, "
+              "and: the lateral tip position as a 14th input, a memoryless search guide before the MPC for I = 20 "
+              "episodes with DAgger labels (cloning weight 1.0, share 0.5, no self-imitation)",
 }
 
 

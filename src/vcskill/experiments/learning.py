@@ -40,6 +40,7 @@ METHOD_LABELS = {
     "mge-noise-0.2": "DDPG-MGE, actor σ 0.2",
     "mge-no-freeze": "DDPG-MGE − actor freeze",
     "mge-full": "DDPG-MGE, full-range preset (±9°, tilt input, upright guide)",
+    "mge-robust": "DDPG-MGE, robust preset (other cells, position input, search guide)",
     "mge-9": "DDPG-MGE trained on ±9°",
     "mge-axis": "DDPG-MGE, reference starts on the axis",
     "mge-guide-prior": "DDPG-MGE, guide on the prior (13) alone",
@@ -60,7 +61,7 @@ VARIANTS = {"mge-no-eta": ("mge", {"guide": {"eta": "constant"}}),
             "mge-noise-0.2": ("mge", {"learner": {"actor_noise_scale": 1.0}}),
             "mge-no-freeze": ("mge", {"run": {"freeze_actor": False}}),
             # past the training range (issue 12; docs/results.md)
-            "mge-full": ("mge", PRESETS["full-range"]), "mge-9": ("mge", {"task": {"train_angle_range_deg": 9.0}}),
+            "mge-full": ("mge", PRESETS["full-range"]), "mge-robust": ("mge", PRESETS["robust"]), "mge-9": ("mge", {"task": {"train_angle_range_deg": 9.0}}),
             "mge-axis": ("mge", {"task": {"start_reference": "axis"}}),
             # the paper's two claims as learning ablations (issue 23; docs/results.md "The paper's
             # claims, as learning results"): they stay even where measured worse, as they measure a claim

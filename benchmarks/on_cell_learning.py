@@ -1,0 +1,98 @@
+"""Learning on the user's cell (issue 20, item 5): train on a cell of the robustness suite, evaluate there.
+
+For every (cell, method, seed): a training run on exactly that cell (``experiments.cells.cell_task``:
+the nominal cell with the cell's fields; a preset's own ranges are replaced), then its delivered
+policy on held-out starts of the same cell (Table II protocol at 0–3°, one mirror pair per angle,
+seeds TABLE2_SEED_OFFSET + seed: not the run's 10 evaluation starts). Runs are cached under
+OUT/runs/<cell>/<method>/seed-N, so an interrupted study resumes. Prints and writes on_cell.md/.csv:
+
+    cell | method | reached 90 % | median episodes to 90 % | final | held-out +θ | held-out −θ
+
+    python benchmarks/on_cell_learning.py --cells "clearance 0.02 mm,friction 0.6" --methods mge,mge-robust \
+        --seeds 0,1,2 --workers 2 --out results/on-cell
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+from pathlib import Path
+
+import numpy as np
+
+from vcskill.experiments.cells import NOMINAL_CELL, ROBUSTNESS_ANGLES, parse_cells
+from vcskill.experiments.learning import METHOD_LABELS
+from vcskill.experiments.sweep import Job, run_sweep
+
+
+def slug(name: str) -> str:
+    return "".join(c if c.isalnum() or c in ".-" else "-" for c in name).strip("-")
+
+
+def jobs_for(cells: dict[str, dict], methods: list[str], seeds: list[int], episodes: int) -> list[Job]:
+    return [Job(f"{slug(cell)}/{method}/seed-{seed}", "vcskill.experiments.learning:training_job",
+                {"method": method, "seed": seed, "episodes": episodes, "eval_every": 5,
+                 "angles": list(ROBUSTNESS_ANGLES), "overrides": {"task": {**NOMINAL_CELL, **changes}}},
+                cost=120.0)
+            for cell, changes in cells.items() for method in methods for seed in seeds]
+
+
+def summarize(cell: str, method: str, results: list[dict]) -> dict:
+    reached = [r["episodes_to_90_eval"] for r in results if r["episodes_to_90_eval"] is not None]
+    trials = [t for r in results for t in r["table2"]]
+    plus = [t["success"] for t in trials if t["angle_deg"] > 0]
+    minus = [t["success"] for t in trials if t["angle_deg"] < 0]
+    return {"cell": cell, "method": METHOD_LABELS.get(method, method), "runs": len(results),
+            "reached_90": len(reached), "median_episodes_to_90": float(np.median(reached)) if reached else None,
+            "final": float(np.mean([r["eval_success"][-1] for r in results])),
+            "held_out": float(np.mean([t["success"] for t in trials])),
+            "held_out_plus": float(np.mean(plus)), "held_out_minus": float(np.mean(minus)),
+            "wall_time_s": float(np.mean([r["wall_time_s"] for r in results]))}
+
+
+def markdown(rows: list[dict]) -> str:
+    lines = ["| cell | method | reached 90 % | median episodes to 90 % | final | held-out (+θ / −θ) | s per run |",
+             "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        median = "–" if r["median_episodes_to_90"] is None else f"{r['median_episodes_to_90']:g}"
+        lines.append(f"| {r['cell']} | {r['method']} | {r['reached_90']}/{r['runs']} | {median} | {r['final']:.2f} | "
+                     f"{r['held_out']:.2f} ({r['held_out_plus']:.2f} / {r['held_out_minus']:.2f}) | "
+                     f"{r['wall_time_s']:.0f} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--cells", default="", help="comma-separated cells of experiments.cells.CELLS (default all)")
+    parser.add_argument("--methods", default="mge", help="comma-separated sweep methods (default mge)")
+    parser.add_argument("--seeds", default="0,1,2", help="comma-separated evaluation seeds (default 0,1,2)")
+    parser.add_argument("--episodes", type=int, default=110)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--out", type=Path, default=Path("results/on-cell"))
+    args = parser.parse_args(argv)
+    cells = parse_cells(args.cells)
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    seeds = [int(s) for s in args.seeds.split(",")]
+    records = run_sweep(jobs_for(cells, methods, seeds, args.episodes), args.out / "runs", workers=args.workers,
+                        description="on-cell runs")
+    rows = []
+    for cell in cells:
+        for method in methods:
+            results = [records[f"{slug(cell)}/{method}/seed-{s}"] for s in seeds]
+            done = [r["result"] for r in results if r["status"] == "done"]
+            if done:
+                rows.append(summarize(cell, method, done))
+    text = markdown(rows)
+    print(text)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "on_cell.md").write_text(text)
+    if rows:
+        with open(args.out / "on_cell.csv", "w", newline="") as handle:
+            writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
