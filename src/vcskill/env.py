@@ -54,10 +54,8 @@ from gymnasium import spaces
 
 from vcskill.reward import is_overload, reward_terms, terminal_reward
 from vcskill.safety import lppr
-from vcskill.sim import PhysicsConfig, StiffnessRobot
+from vcskill.sim import PhysicsConfig, StiffnessRobot, physics_for
 from vcskill.task import (
-    ACT_DIM,
-    ACTION_NAMES,
     GEOMETRY_FIELDS,
     TaskConfig,
     denormalize_action,
@@ -102,18 +100,19 @@ class PegInHoleEnv(gym.Env):
         self.normalized = normalized
         self.on_overload = on_overload
         self.render_mode = render_mode
-        self.robot = StiffnessRobot(self.task, physics)
+        self.robot = make_robot(self.task, physics)
         self.cell = self.task
         """The cell of the current episode: the task with its randomized fields drawn (TaskConfig.randomize)."""
         self._robots = {_geometry_key(self.task): self.robot}  # compiled cells, the latest used last
-        self._bias = np.zeros(3)
-        self._cell_info = _cell_info(0.0, 0.0, np.zeros(3), np.zeros(3), {})
+        n = self.task.n_dof
+        self._bias = np.zeros(n)
+        self._cell_info = _cell_info(0.0 if n == 3 else [0.0, 0.0], 0.0, np.zeros(n), np.zeros(n), {})
         self.dtype = np.dtype(dtype)
         self._make_spaces()
         self._steps = 0
-        self._prev_pose = np.zeros(3)
-        self._prev_wrench = np.zeros(3)
-        self._last_wrench = np.zeros(3)
+        self._prev_pose = np.zeros(n)
+        self._prev_wrench = np.zeros(n)
+        self._last_wrench = np.zeros(n)
         self._pending_overload = False  # the last step overloaded: LPPR acts next
         self._recoveries_in_a_row = 0
         self._last_info: dict = {}
@@ -123,35 +122,46 @@ class PegInHoleEnv(gym.Env):
 
     # --- action conversion ------------------------------------------------------
     def encode_action(self, physical_action: np.ndarray) -> np.ndarray:
-        """A physical action (6,) in this env's action space (normalized or not)."""
+        """A physical action (2n,) in this env's action space (normalized or not)."""
         physical_action = np.asarray(physical_action, dtype=float)
         return (normalize_action(physical_action, self.task) if self.normalized else physical_action).astype(
             self.dtype
         )
 
     def decode_action(self, action) -> tuple[np.ndarray, bool]:
-        """Validate and clip an action of this env's space; return (physical action (6,), clipped?)."""
+        """Validate and clip an action of this env's space; return (physical action (2n,), clipped?)."""
         return decode_action(action, self.task, self.normalized, self.action_space)
 
     # --- geometry of the state ------------------------------------------------------
-    def _tip_in_hole(self) -> tuple[float, float]:
+    def _tip_in_hole(self):
         """(lateral offset of the tip from the hole axis [m], height of the tip above the mouth [m]), in
-        the hole's frame: along its true axis when the hole is misaligned (TaskConfig.hole_axis_deg)."""
+        the hole's frame: along its true axis when the hole is misaligned (TaskConfig.hole_axis_deg).
+        Planar: the lateral offset is a float; spatial: an array (x, z)."""
         return self.robot.to_hole_frame(self.robot.tip_position)
 
     def _depth_fraction(self) -> float:
-        """ξ: insertion depth / H, counted only while the tip is inside the hole (eq. 8)."""
+        """ξ: insertion depth / H, counted only while the tip is inside the hole (eq. 8): laterally between
+        the walls (square: both lateral coordinates; round: the distance from the axis), below the mouth."""
         lateral, height = self._tip_in_hole()
-        inside = abs(lateral) < 0.5 * self.cell.hole_width_mm * 1e-3 and height < 0
+        half = 0.5 * self.cell.hole_width_mm * 1e-3
+        if self.task.dofs == "planar":
+            inside = abs(lateral) < half and height < 0
+        elif self.task.shape == "square":
+            inside = bool(np.all(np.abs(lateral) < half)) and height < 0
+        else:
+            inside = math.hypot(lateral[0], lateral[1]) < half and height < 0
         return float(min(1.0, -height / self.task.hole_depth)) if inside else 0.0
 
     def _out_of_workspace(self) -> bool:
+        """The tip farther than workspace_lateral_mm from the hole's axis (spatial: in distance) or
+        workspace_above_mm above the mouth, or any rotational DOF beyond workspace_angle_deg."""
         lateral, height = self._tip_in_hole()
         t = self.task
+        distance = abs(lateral) if t.dofs == "planar" else math.hypot(lateral[0], lateral[1])
         return bool(
-            abs(lateral) > t.workspace_lateral_mm * 1e-3
+            distance > t.workspace_lateral_mm * 1e-3
             or height > t.workspace_above_mm * 1e-3
-            or abs(self.robot.pose[2]) > math.radians(t.workspace_angle_deg)
+            or np.max(np.abs(self.robot.pose[t.rotational])) > math.radians(t.workspace_angle_deg)
         )
 
     def _sense(self, wrench: np.ndarray) -> np.ndarray:
@@ -160,16 +170,16 @@ class PegInHoleEnv(gym.Env):
             wrench = wrench + self._bias
         if self.cell.force_noise_N <= 0:
             return wrench
-        sigma = self.cell.force_noise_N * np.array([1.0, 1.0, self.task.torque_limit_Nm / self.task.force_limit_xy_N])
+        sigma = self.cell.force_noise_N * self.task.wrench_scale
         return wrench + self.np_random.normal(0.0, sigma)
 
     @property
     def sensor_bias(self) -> np.ndarray:
-        """The episode's force/torque sensor bias [N, N, N·m] (TaskConfig.sensor_bias_N; zeros without)."""
+        """The episode's force/torque sensor bias per DOF [N or N·m] (TaskConfig.sensor_bias_N; zeros without)."""
         return self._bias.copy()
 
     def _observation(self, wrench: np.ndarray) -> np.ndarray:
-        """The 13-vector of eq. (8) in physical units."""
+        """The state of eq. (8) in physical units: e, f, Δf, Δx per DOF and ξ (13 planar, 25 spatial)."""
         pose = self.robot.pose
         e = self.robot.reference - pose
         return np.concatenate([e, wrench, wrench - self._prev_wrench, pose - self._prev_pose, [self._depth_fraction()]])
@@ -186,7 +196,12 @@ class PegInHoleEnv(gym.Env):
 
     # --- reset ------------------------------------------------------------------
     def _fresh_start(self, options: dict) -> dict:
+        if self.task.dofs == "spatial":
+            return self._fresh_start_spatial(options)
         t = self.task
+        spatial = [name for name in self.SPATIAL_OPTIONS if name in options]
+        if spatial:
+            raise ValueError(f"reset options {spatial} need a spatial task (TaskConfig.dofs = 'spatial')")
         if "angle_deg" in options:
             angle_deg = float(options["angle_deg"])
         else:
@@ -216,19 +231,68 @@ class PegInHoleEnv(gym.Env):
         self._recoveries_in_a_row = 0
         return {"start": "fresh", "angle_deg": angle_deg, "offset_mm": offset_mm}
 
-    def _draw_cell(self, offset_mm: float) -> float:
+    SPATIAL_OPTIONS = ("direction_deg", "offset_z_mm", "yaw_deg")
+    """Reset options of a spatial task besides angle_deg and offset_mm (the x offset)."""
+
+    def _fresh_start_spatial(self, options: dict) -> dict:
+        """A fresh 3D start (docs/task.md, "3D"): a tilt of signed magnitude θ ~ U(−a, a) about the horizontal
+        axis e × ŷ, e at ``direction_deg`` φ ~ U(0°, 180°) from +x toward +z (with the sign of θ: a uniformly
+        random direction); the hole offset (x, z), each ~ U(−r, r); for the square peg a yaw ψ ~ U(−y, y)
+        about the peg's axis (R = R_tilt R_y(ψ)); the peg's lowest point ``start_gap_mm`` above the mouth, the
+        tip above the nominal axis, the reference on the pose. Options fix each: angle_deg, direction_deg,
+        offset_mm (x), offset_z_mm, yaw_deg."""
+        from vcskill.sim.probes3d import peg_support, tilt_angles
+        from vcskill.sim.robot3d import angles_from_matrix, rotation_matrix
+
+        t, rng = self.task, self.np_random
+
+        def option(name, low, high):
+            value = float(options[name]) if name in options else float(rng.uniform(low, high))
+            if not math.isfinite(value):
+                raise ValueError(f"{name} must be finite, got {value}")
+            return value
+
+        a, r = t.train_angle_range_deg, t.hole_offset_range_mm
+        angle_deg = option("angle_deg", -a, a)
+        direction_deg = option("direction_deg", 0.0, 180.0)
+        offset = [option("offset_mm", -r, r), option("offset_z_mm", -r, r)]
+        yaw_deg = option("yaw_deg", -t.yaw_range_deg, t.yaw_range_deg) if t.shape == "square" else 0.0
+        if abs(angle_deg) >= t.workspace_angle_deg or abs(yaw_deg) >= t.workspace_angle_deg:
+            raise ValueError(f"angle_deg and yaw_deg must be inside ±{t.workspace_angle_deg}°, got {angle_deg}, {yaw_deg}")
+        if math.hypot(*offset) >= t.workspace_lateral_mm:
+            raise ValueError(f"the offset (offset_mm, offset_z_mm) must be inside {t.workspace_lateral_mm} mm, got {offset}")
+        if t.shape == "round" and options.get("yaw_deg", 0.0) != 0.0:
+            raise ValueError("yaw_deg: the round peg has no yaw error (its cell is symmetric about the axis)")
+        self._draw_cell(offset)
+        t = self.cell
+        R = rotation_matrix(tilt_angles(math.radians(angle_deg), math.radians(direction_deg)))
+        angles = angles_from_matrix(R @ rotation_matrix([0.0, math.radians(yaw_deg), 0.0]))
+        self.robot.set_hole_offset(np.array(offset) * 1e-3)
+        # the tip height at which the lowest point of the filleted peg touches the mouth's plane, plus the gap
+        tip_y = peg_support(t, t.shape, np.zeros(3), angles, np.array([0.0, -1.0, 0.0])) + t.start_gap_mm * 1e-3
+        pose = self.robot.pose_for_tip(np.array([0.0, tip_y, 0.0]), angles)
+        self.robot.place(pose, 0.5 * t.stiffness_limit)
+        if t.start_reference == "axis":
+            reference = self.robot.reference.copy()
+            reference[t.rotational] = 0.0
+            self.robot.set_reference(reference)
+        self._recoveries_in_a_row = 0
+        return {"start": "fresh", "angle_deg": angle_deg, "offset_mm": offset[0], "direction_deg": direction_deg,
+                "offset_z_mm": offset[1], "yaw_deg": yaw_deg}
+
+    def _draw_cell(self, offset_mm) -> float:
         """Draw this episode's cell (TaskConfig.randomize, hole axis, stiffness error, sensor bias) from
         np_random, in that order, each only when configured (a task without them draws nothing), apply
         it to the robot and return the hole's angle [rad]."""
         t = self.task
         drawn = {name: float(self.np_random.uniform(*t.randomize[name])) for name in sorted(t.randomize)}
         angle_deg = float(self.np_random.uniform(-t.hole_axis_deg, t.hole_axis_deg)) if t.hole_axis_deg > 0 else 0.0
-        error = np.zeros(3)
+        n = t.n_dof
+        error = np.zeros(n)
         if t.stiffness_error > 0:
-            error = self.np_random.uniform(-t.stiffness_error, t.stiffness_error, 3)
+            error = self.np_random.uniform(-t.stiffness_error, t.stiffness_error, n)
         if t.sensor_bias_N > 0:
-            scale = np.array([1.0, 1.0, t.torque_limit_Nm / t.force_limit_xy_N])
-            self._bias = self.np_random.uniform(-t.sensor_bias_N, t.sensor_bias_N, 3) * scale
+            self._bias = self.np_random.uniform(-t.sensor_bias_N, t.sensor_bias_N, n) * t.wrench_scale
         if drawn:
             self.cell = t.replace(randomize={}, **drawn)
             self._use_cell(self.cell)
@@ -247,7 +311,7 @@ class PegInHoleEnv(gym.Env):
         key = _geometry_key(cell)
         robot = self._robots.pop(key, None)
         if robot is None:
-            robot = StiffnessRobot(cell, self.robot.physics)
+            robot = make_robot(cell, self.robot.physics)
             while len(self._robots) >= MAX_CACHED_CELLS:
                 self._robots.pop(next(iter(self._robots)))
         self._robots[key] = robot
@@ -267,7 +331,7 @@ class PegInHoleEnv(gym.Env):
         before = self._last_wrench.copy()
         wrench = before
         rounds = 0
-        epsilon = np.ones(3)
+        epsilon = np.ones(self.task.n_dof)
         sim_error = None
         while rounds < MAX_LPPR_ROUNDS and is_overload(wrench, self.task).any():
             reference, epsilon, _ = lppr(self.robot.reference, self.robot.pose, wrench, self.task.force_limit)
@@ -299,7 +363,8 @@ class PegInHoleEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         options = dict(options or {})
-        fixed_start = "angle_deg" in options or "offset_mm" in options or options.get("fresh", False)
+        fixed_start = (any(name in options for name in ("angle_deg", "offset_mm", *self.SPATIAL_OPTIONS))
+                       or options.get("fresh", False))
         start_info: dict = {}
         if self.recovery_pending and not fixed_start and seed is None:
             start_info = self._recover()
@@ -336,7 +401,8 @@ class PegInHoleEnv(gym.Env):
         self._pending_overload = False
         self._prev_pose = self.robot.pose
         self._prev_wrench = self._last_wrench
-        result = self.robot.step(reference + physical[:3], physical[3:])
+        n = t.n_dof
+        result = self.robot.step(reference + physical[:n], physical[n:])
         self._steps += 1
 
         sim_error = self._sim_error(result)
@@ -351,9 +417,9 @@ class PegInHoleEnv(gym.Env):
             event["inside_after_one"] = not bool(is_overload(wrench, t).any())
 
         overload = bool(is_overload(wrench, t).any()) and sim_error is None
-        success = obs[12] > t.success_depth_fraction and not overload
+        success = obs[t.xi_index] > t.success_depth_fraction and not overload
         out = self._out_of_workspace() and sim_error is None
-        terms = reward_terms(obs[10], wrench, physical[3:], t)  # eq. (10)
+        terms = reward_terms(obs[t.dy_index], wrench, physical[n:], t)  # eq. (10)
         overload_ends = overload and self.on_overload in OVERLOAD_ENDS_EPISODE
         terms["end"] = terminal_reward(success, overload_ends, out)  # eq. (11): r_end in terminal states
 
@@ -393,13 +459,13 @@ class PegInHoleEnv(gym.Env):
             "lppr_active": False,
             "sim_error": None,
             "clipped": clipped,
-            "depth_mm": float(obs[12] * self.task.hole_depth_mm),
+            "depth_mm": float(obs[self.task.xi_index] * self.task.hole_depth_mm),
             "pose": self.robot.pose,
             "reference": self.robot.reference.copy(),
             "stiffness": self.robot.stiffness.copy(),
             "wrench": np.asarray(wrench, dtype=float).copy(),
             "peak_wrench": np.asarray(peak, dtype=float).copy(),
-            "hole_offset_mm": self.robot.hole_offset * 1e3,
+            "hole_offset_mm": _offset_mm(self.robot.hole_offset),
             "reward_terms": {},
         }
 
@@ -407,29 +473,53 @@ class PegInHoleEnv(gym.Env):
     def render(self):
         if self.render_mode != "rgb_array":
             return None
+        if self.task.dofs == "spatial":
+            from vcskill.rendering import draw_frame3d
+
+            return draw_frame3d(self.cell, self.robot, self._last_info)
         from vcskill.rendering import draw_frame
 
         return draw_frame(self.cell, self.robot, self._last_info)
+
+
+def make_robot(task: TaskConfig, physics: PhysicsConfig | None = None):
+    """The compliant robot on the task's cell: the planar StiffnessRobot, or StiffnessRobot3D on the square
+    or round 3D cell (TaskConfig.dofs, shape); both the DOF-generic controller of sim/stiffness.py."""
+    if task.dofs == "planar":
+        return StiffnessRobot(task, physics)
+    from vcskill.sim.model3d import Cell3D
+    from vcskill.sim.robot3d import StiffnessRobot3D
+
+    return StiffnessRobot3D(task, Cell3D(shape=task.shape), physics or physics_for(task))
+
+
+def _offset_mm(offset):
+    """The hole offset [m] in mm for ``info``: a float (planar) or a list (x, z) (spatial)."""
+    if np.ndim(offset) == 0:
+        return offset * 1e3
+    return [float(v) * 1e3 for v in offset]
 
 
 def _geometry_key(task: TaskConfig) -> tuple:
     return tuple(getattr(task, name) for name in GEOMETRY_FIELDS)
 
 
-def _cell_info(offset_mm: float, hole_axis_deg: float, bias: np.ndarray, error: np.ndarray, drawn: dict) -> dict:
+def _cell_info(offset_mm, hole_axis_deg: float, bias: np.ndarray, error: np.ndarray, drawn: dict) -> dict:
     """The per-episode quantities of a fresh start (reset ``info["cell"]``): the hidden hole offset [mm]
-    and angle [deg], the sensor bias [N, N, N·m], the stiffness error ε and each randomized field."""
-    return {"offset_mm": float(offset_mm), "hole_axis_deg": float(hole_axis_deg),
+    (spatial: [x, z]) and angle [deg], the sensor bias per DOF [N or N·m], the stiffness error ε and each
+    randomized field."""
+    offset = float(offset_mm) if np.ndim(offset_mm) == 0 else [float(v) for v in offset_mm]
+    return {"offset_mm": offset, "hole_axis_deg": float(hole_axis_deg),
             "sensor_bias": [float(b) for b in bias], "stiffness_error": [float(e) for e in error], **drawn}
 
 
 # --- the env's spaces and action conversion, public for envs that get the task elsewhere (the robot bridge)
 def make_spaces(task: TaskConfig, normalized: bool, dtype) -> tuple[spaces.Box, spaces.Box]:
-    """(action space, observation space): the box of eq. (3) (normalized: [-1, 1]^6) and the
-    unbounded 13-vector of eq. (8) (with the measured tilt and lateral position appended under
-    TaskConfig.observe_tilt and observe_position: ``task.obs_dim`` entries)."""
+    """(action space, observation space): the box of eq. (3) (normalized: [-1, 1]^2n) and the
+    unbounded state of eq. (8), 4n + 1 entries (with the measured tilt and lateral position appended
+    under TaskConfig.observe_tilt and observe_position: ``task.obs_dim`` entries)."""
     if normalized:
-        action_space = spaces.Box(-1.0, 1.0, shape=(ACT_DIM,), dtype=dtype)
+        action_space = spaces.Box(-1.0, 1.0, shape=(task.act_dim,), dtype=dtype)
     else:
         action_space = spaces.Box(task.action_low.astype(dtype), task.action_high.astype(dtype), dtype=dtype)
     return action_space, spaces.Box(-np.inf, np.inf, shape=(task.obs_dim,), dtype=dtype)
@@ -437,16 +527,17 @@ def make_spaces(task: TaskConfig, normalized: bool, dtype) -> tuple[spaces.Box, 
 
 def decode_action(action, task: TaskConfig, normalized: bool, action_space: spaces.Box) -> tuple[np.ndarray, bool]:
     """Validate and clip an action of ``action_space`` (from :func:`make_spaces`); return
-    (physical action (6,), clipped?)."""
+    (physical action (2n,), clipped?)."""
+    dim = task.act_dim
     try:
         action = np.asarray(action, dtype=float)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"action must be a numeric array of shape ({ACT_DIM},): {exc}") from None
-    if action.shape != (ACT_DIM,):
-        raise ValueError(f"action must have shape ({ACT_DIM},), got {action.shape}")
+        raise ValueError(f"action must be a numeric array of shape ({dim},): {exc}") from None
+    if action.shape != (dim,):
+        raise ValueError(f"action must have shape ({dim},), got {action.shape}")
     bad = ~np.isfinite(action)
     if bad.any():
-        raise ValueError(f"action has non-finite entries: {[ACTION_NAMES[i] for i in np.flatnonzero(bad)]}")
+        raise ValueError(f"action has non-finite entries: {[task.action_names[i] for i in np.flatnonzero(bad)]}")
     low, high = action_space.low.astype(float), action_space.high.astype(float)
     clipped_action = np.clip(action, low, high)
     # float32 round-off of the bounds is not clipping

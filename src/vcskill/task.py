@@ -3,7 +3,10 @@
 Numbers default to the paper: geometry of §IV.A, limits of its parameter table
 (§III.D, "Table I — specific parameters of LBC"), reward weights of eq. (10),
 T = 100 steps. Fields carry their unit in the name when it is not SI; the
-properties return SI arrays (m, rad, N, N·m, N/m, N·m/rad) in DOF order (x, y, w).
+properties return SI arrays (m, rad, N, N·m, N/m, N·m/rad) in the task's DOF order: planar
+(x, y, w) or spatial (x, y, z, r_x, r_y, r_z) (``dofs``, issue 21). Every size below is the task's:
+n DOFs, state (8) of 4n + 1 entries, action (2) of 2n; the module constants OBS_DIM, ACT_DIM,
+OBS_SLICES and ACTION_NAMES are the planar case (n = 3).
 """
 
 from __future__ import annotations
@@ -16,7 +19,8 @@ import numpy as np
 
 from vcskill.errors import UsageError
 
-#: Observation layout of eq. (8): name -> slice into the 13-vector.
+#: Observation layout of eq. (8) of the planar task: name -> slice into the 13-vector (any task:
+#: ``TaskConfig.obs_slices``).
 OBS_SLICES = {
     "e": slice(0, 3),
     "f": slice(3, 6),
@@ -30,7 +34,17 @@ EXTRA_OBS = ("tilt", "position")
 13: the measured tilt (``observe_tilt``) and the measured lateral tip position (``observe_position``)."""
 ACT_DIM = 6
 ACTION_NAMES = ("dx_d", "dy_d", "dw_d", "k_x", "k_y", "k_w")
-"""The action's entries, eq. (2): [Δx_d, Δy_d, Δw_d, k_x, k_y, k_w]."""
+"""The planar action's entries, eq. (2): [Δx_d, Δy_d, Δw_d, k_x, k_y, k_w] (any task: ``action_names``)."""
+DOF_SETS = {"planar": ("x", "y", "w"), "spatial": ("x", "y", "z", "rx", "ry", "rz")}
+"""The DOFs of a task (``TaskConfig.dofs``), in pose order. Planar: the plane oxy, y vertical (+y the
+hole's opening), w the tilt about z. Spatial: the 3D cells of sim/model3d.py, whose section z = 0 is the
+planar cell: x, z lateral, y vertical, then the intrinsic X-Y-Z hinge angles (r_y the yaw about the
+peg's axis; planar w = r_z)."""
+DOF_KINDS = {"planar": (0, 1, 2), "spatial": (0, 1, 0, 2, 2, 2)}
+"""Each DOF as the planar DOF whose limits (eq. 3, 4), noise scale and planner settings it takes: 0 a
+lateral translation (like x), 1 the vertical (y), 2 a rotation (like w)."""
+SHAPES = ("square", "round")
+"""Peg and hole cross-sections (``TaskConfig.shape``); the planar task is the square's section."""
 
 
 class ConfigError(UsageError):
@@ -43,7 +57,18 @@ class ConfigError(UsageError):
 
 @dataclass(frozen=True)
 class TaskConfig:
-    """Geometry, limits and reward of the 2D peg-in-hole task (paper §II, §III, §IV.A)."""
+    """Geometry, limits and reward of the peg-in-hole task (paper §II, §III, §IV.A): planar (the
+    paper's) or spatial (issue 21)."""
+
+    # --- degrees of freedom and cell (issue 21) ---
+    dofs: str = "planar"
+    """'planar' (x, y, w: the paper's 2D task) or 'spatial' (x, y, z, r_x, r_y, r_z: the 3D cells of
+    sim/model3d.py). DOF_SETS; every array of the task is sized by it."""
+    shape: str = "square"
+    """Peg and hole cross-section, 'square' (d × d in D × D) or 'round' (⌀ d in ⌀ D; spatial only)."""
+    yaw_range_deg: float = 0.5
+    """Spatial square peg: the start's yaw error about the peg's axis ~ U(−a, a) (the robot's ±0.5°
+    orientation error of §IV.A about the axis the planar task cannot show; docs/task.md, "3D")."""
 
     # --- geometry (§IV.A) ---
     peg_width_mm: float = 23.00
@@ -161,7 +186,7 @@ class TaskConfig:
         non_negative = [
             "fillet_mm", "edge_radius_mm", "friction", "compliance_center_mm",
             "train_angle_range_deg", "hole_offset_range_mm", "start_gap_mm", "force_noise_N",
-            "chamfer_mm", "sensor_bias_N", "stiffness_error", "hole_axis_deg",
+            "chamfer_mm", "sensor_bias_N", "stiffness_error", "hole_axis_deg", "yaw_range_deg",
         ]
         for name in non_negative:
             value = getattr(self, name)
@@ -201,6 +226,21 @@ class TaskConfig:
             if self.chamfer_mm * math.sqrt(2) <= 2 * self.edge_radius_mm * (math.sqrt(2) - 1):
                 raise ConfigError("chamfer_mm", f"a {self.chamfer_mm} mm chamfer has no flat face left between "
                                   f"its corners rounded by edge_radius_mm = {self.edge_radius_mm}")
+        if self.dofs not in DOF_SETS:
+            raise ConfigError("dofs", f"must be one of {tuple(DOF_SETS)}, got {self.dofs!r}")
+        if self.shape not in SHAPES:
+            raise ConfigError("shape", f"must be one of {SHAPES}, got {self.shape!r}")
+        if self.dofs == "planar" and self.shape != "square":
+            raise ConfigError("shape", "the planar task is the square's section; a round peg needs dofs = 'spatial'")
+        if self.dofs == "spatial":
+            for name in ("observe_tilt", "observe_position"):
+                if getattr(self, name):
+                    raise ConfigError(name, "not available with dofs = 'spatial' (planar only)")
+            for name in ("hole_axis_deg", "chamfer_mm"):
+                if getattr(self, name) > 0:
+                    raise ConfigError(name, "not available with dofs = 'spatial' (the 3D cells have neither)")
+            if self.yaw_range_deg >= self.workspace_angle_deg:
+                raise ConfigError("yaw_range_deg", "must be inside the workspace angle")
         object.__setattr__(self, "randomize", self._checked_randomize())
 
     def _checked_randomize(self) -> dict:
@@ -243,34 +283,114 @@ class TaskConfig:
             for value in (getattr(self, f.name) for f in dataclasses.fields(self) if f.compare)
         ))
 
+    # --- degrees of freedom -------------------------------------------------------
+    @property
+    def dof_names(self) -> tuple[str, ...]:
+        """The DOFs in pose order (DOF_SETS)."""
+        return DOF_SETS[self.dofs]
+
+    @property
+    def n_dof(self) -> int:
+        """n, the number of DOFs: 3 planar, 6 spatial."""
+        return len(DOF_KINDS[self.dofs])
+
+    @property
+    def dof_kinds(self) -> tuple[int, ...]:
+        """Each DOF as the planar DOF (0 x, 1 y, 2 w) whose limits and settings it takes (DOF_KINDS)."""
+        return DOF_KINDS[self.dofs]
+
+    @property
+    def rotational(self) -> np.ndarray:
+        """Indices of the rotational DOFs (planar: [2]; spatial: [3, 4, 5])."""
+        return np.array([i for i, kind in enumerate(self.dof_kinds) if kind == 2])
+
+    def per_dof(self, planar_values) -> np.ndarray:
+        """A per-DOF array from values given per planar DOF (x, y, w), shape (3,) -> (n,): each DOF takes
+        its kind's value (DOF_KINDS); values already of length n are returned as an array unchanged."""
+        values = np.asarray(planar_values, dtype=float)
+        if values.shape == (self.n_dof,):
+            return values
+        if values.shape != (3,):
+            raise ValueError(f"expected 3 values (x, y, w) or {self.n_dof} (one per DOF), got shape {values.shape}")
+        return values[list(self.dof_kinds)]
+
+    def per_action(self, planar_values) -> np.ndarray:
+        """A per-action-entry array from values given for the planar action (6,) -> (2n,) (``per_dof`` of
+        the step half and of the stiffness half); values of length 2n are returned unchanged."""
+        values = np.asarray(planar_values, dtype=float)
+        if values.shape == (self.act_dim,):
+            return values
+        if values.shape != (6,):
+            raise ValueError(f"expected 6 values (the planar action) or {self.act_dim}, got shape {values.shape}")
+        return np.concatenate([self.per_dof(values[:3]), self.per_dof(values[3:])])
+
+    @property
+    def state_dim(self) -> int:
+        """Length of the state (8): e, f, Δf, Δx per DOF and ξ, 4n + 1 (13 planar, 25 spatial)."""
+        return 4 * self.n_dof + 1
+
+    @property
+    def act_dim(self) -> int:
+        """Length of the action (2): [Δx_d (n), k (n)], 2n (6 planar, 12 spatial)."""
+        return 2 * self.n_dof
+
+    @property
+    def obs_slices(self) -> dict[str, slice]:
+        """Layout of the state (8): name -> slice (e, f, df, dx of n entries, xi of one)."""
+        n = self.n_dof
+        return {"e": slice(0, n), "f": slice(n, 2 * n), "df": slice(2 * n, 3 * n), "dx": slice(3 * n, 4 * n),
+                "xi": slice(4 * n, 4 * n + 1)}
+
+    @property
+    def dy_index(self) -> int:
+        """Index of Δy (the vertical motion of eq. 10) in the state (8)."""
+        return 3 * self.n_dof + 1
+
+    @property
+    def xi_index(self) -> int:
+        """Index of ξ in the state (8)."""
+        return 4 * self.n_dof
+
+    @property
+    def action_names(self) -> tuple[str, ...]:
+        """The action's entries, eq. (2): Δ of each DOF's reference, then each DOF's stiffness."""
+        if self.dofs == "planar":
+            return ACTION_NAMES
+        return tuple(f"d{name}_d" for name in self.dof_names) + tuple(f"k_{name}" for name in self.dof_names)
+
     # --- SI views -----------------------------------------------------------
     @property
     def force_limit(self) -> np.ndarray:
-        """f^upperLmt of eq. (4), shape (3,): [N, N, N·m]."""
-        return np.array([self.force_limit_xy_N, self.force_limit_xy_N, self.torque_limit_Nm])
+        """f^upperLmt of eq. (4), shape (n,): [N] per translation, [N·m] per rotation."""
+        return np.array([self.force_limit_xy_N, self.force_limit_xy_N, self.torque_limit_Nm])[list(self.dof_kinds)]
 
     @property
     def step_limit(self) -> np.ndarray:
-        """[Δx_d, Δy_d, Δw_d]^Lmt of eq. (3), shape (3,): [m, m, rad]."""
+        """Δx_d^Lmt of eq. (3), shape (n,): [m] per translation, [rad] per rotation."""
         return np.array(
             [self.max_step_xy_mm * 1e-3, self.max_step_xy_mm * 1e-3, math.radians(self.max_step_w_deg)]
-        )
+        )[list(self.dof_kinds)]
 
     @property
     def stiffness_limit(self) -> np.ndarray:
-        """k^Lmt of eq. (3), shape (3,): [N/m, N/m, N·m/rad]."""
+        """k^Lmt of eq. (3), shape (n,): [N/m] per translation, [N·m/rad] per rotation."""
         return np.array(
             [self.max_stiffness_xy_N_per_m, self.max_stiffness_xy_N_per_m, self.max_stiffness_w_Nm_per_rad]
-        )
+        )[list(self.dof_kinds)]
+
+    @property
+    def wrench_scale(self) -> np.ndarray:
+        """Per DOF, 1 for a force and torque_limit/force_limit for a torque (noise and bias scale), (n,)."""
+        return np.array([1.0, 1.0, self.torque_limit_Nm / self.force_limit_xy_N])[list(self.dof_kinds)]
 
     @property
     def action_low(self) -> np.ndarray:
-        """a^lowerLmt of eq. (3), shape (6,)."""
-        return np.concatenate([-self.step_limit, np.zeros(3)])
+        """a^lowerLmt of eq. (3), shape (2n,)."""
+        return np.concatenate([-self.step_limit, np.zeros(self.n_dof)])
 
     @property
     def action_high(self) -> np.ndarray:
-        """a^upperLmt of eq. (3), shape (6,)."""
+        """a^upperLmt of eq. (3), shape (2n,)."""
         return np.concatenate([self.step_limit, self.stiffness_limit])
 
     @property
@@ -280,7 +400,7 @@ class TaskConfig:
 
     @property
     def obs_scale(self) -> np.ndarray:
-        """Divide a physical observation (8) by this to normalize it, shape (13,)."""
+        """Divide a physical observation (8) by this to normalize it, shape (4n + 1,)."""
         return np.concatenate(
             [self.deviation_scale, self.force_limit, self.force_limit, self.step_limit, [1.0]]
         )
@@ -303,9 +423,9 @@ class TaskConfig:
 
     @property
     def obs_dim(self) -> int:
-        """Length of the env's observation: 13 (eq. 8), plus one per extra entry (observe_tilt,
-        observe_position)."""
-        return OBS_DIM + len(self.extra_obs)
+        """Length of the env's observation: the state (8) (13 planar, 25 spatial), plus one per extra
+        entry (observe_tilt, observe_position)."""
+        return self.state_dim + len(self.extra_obs)
 
     @property
     def hole_depth(self) -> float:
@@ -355,7 +475,7 @@ RANDOMIZABLE = ("friction", "hole_width_mm", "peg_width_mm", "edge_radius_mm", "
 others change the task's definition (limits, reward, depth H that ξ divides by, the start) or are
 ranges themselves (bias, stiffness error, hole axis, offset), and are refused."""
 
-GEOMETRY_FIELDS = ("peg_width_mm", "hole_width_mm", "hole_depth_mm", "fillet_mm", "peg_length_mm",
+GEOMETRY_FIELDS = ("dofs", "shape", "peg_width_mm", "hole_width_mm", "hole_depth_mm", "fillet_mm", "peg_length_mm",
                    "peg_thickness_mm", "edge_radius_mm", "chamfer_mm", "table_half_width_mm",
                    "compliance_center_mm")
 """The fields the MJCF's geometry is built from (friction is set in the compiled model in place)."""
@@ -369,31 +489,33 @@ def extra_obs_index(task: TaskConfig, name: str) -> int:
     extra = task.extra_obs
     if name not in extra:
         raise ValueError(f"the task does not observe the {name} (TaskConfig.observe_{name})")
-    return OBS_DIM + extra.index(name)
+    return task.state_dim + extra.index(name)
 
 
 # --- normalization (paper §III.A: "s and a are normalized") -------------------
 def normalize_obs(obs: np.ndarray, task: TaskConfig) -> np.ndarray:
-    """Physical observation (..., 13) -> normalized."""
+    """Physical observation (..., 4n + 1) -> normalized."""
     return np.asarray(obs, dtype=float) / task.obs_scale
 
 
 def denormalize_obs(obs_n: np.ndarray, task: TaskConfig) -> np.ndarray:
-    """Normalized observation (..., 13) -> physical."""
+    """Normalized observation (..., 4n + 1) -> physical."""
     return np.asarray(obs_n, dtype=float) * task.obs_scale
 
 
 def normalize_action(action: np.ndarray, task: TaskConfig) -> np.ndarray:
-    """Physical action (..., 6) -> [-1, 1]^6: Δ/Δ^Lmt and 2k/k^Lmt − 1."""
+    """Physical action (..., 2n) -> [-1, 1]^2n: Δ/Δ^Lmt and 2k/k^Lmt − 1."""
     action = np.asarray(action, dtype=float)
-    step = action[..., :3] / task.step_limit
-    stiff = 2.0 * action[..., 3:] / task.stiffness_limit - 1.0
+    n = task.n_dof
+    step = action[..., :n] / task.step_limit
+    stiff = 2.0 * action[..., n:] / task.stiffness_limit - 1.0
     return np.concatenate([step, stiff], axis=-1)
 
 
 def denormalize_action(action_n: np.ndarray, task: TaskConfig) -> np.ndarray:
-    """[-1, 1]^6 -> physical action (..., 6)."""
+    """[-1, 1]^2n -> physical action (..., 2n)."""
     action_n = np.asarray(action_n, dtype=float)
-    step = action_n[..., :3] * task.step_limit
-    stiff = 0.5 * (action_n[..., 3:] + 1.0) * task.stiffness_limit
+    n = task.n_dof
+    step = action_n[..., :n] * task.step_limit
+    stiff = 0.5 * (action_n[..., n:] + 1.0) * task.stiffness_limit
     return np.concatenate([step, stiff], axis=-1)

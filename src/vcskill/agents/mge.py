@@ -24,7 +24,7 @@ import numpy as np
 from vcskill.agents.exploration import Learner
 from vcskill.agents.search import SearchGuide
 from vcskill.planning.settings import EXPLORATION, PLANNERS, PlannerSettings, guide_model, guide_planner
-from vcskill.task import OBS_DIM, TaskConfig, extra_obs_index, normalize_action
+from vcskill.task import TaskConfig, extra_obs_index, normalize_action
 
 UPRIGHT_STIFFNESS = (1000.0, 2000.0, 100.0)
 """(k_x, k_y, k_w) [N/m, N/m, N·m/rad] while a tilted peg is rotated upright, stiff in w: MGE's
@@ -79,8 +79,8 @@ class MPCGuide:
 
     ``eta_mode``: 'constant', 'online' or 'optimistic'; ``model_name``: the local model planned on, one
     of GUIDE_MODELS (KLMF, the paper's, by default; :func:`~vcskill.planning.settings.guide_model`).
-    ``model`` is that LocalModel, ``mpc`` the MPCPolicy on it; both see observation (8), the first
-    13 entries.
+    ``model`` is that LocalModel, ``mpc`` the MPCPolicy on it, both sized by the task's DOFs; both see
+    the state (8), the first ``task.state_dim`` entries of the observation (13 planar, 25 spatial).
     """
 
     def __init__(self, task: TaskConfig, settings: PlannerSettings = EXPLORATION, eta_mode: str = "constant",
@@ -99,11 +99,12 @@ class MPCGuide:
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         self.calls += 1
-        return self.mpc.act(np.asarray(obs, dtype=float)[:OBS_DIM])
+        return self.mpc.act(np.asarray(obs, dtype=float)[: self.task.state_dim])
 
     def observe(self, s, a, s_next) -> None:
         """R_fitting ← R_fitting ∪ {(s, a, s')}; refit KLMF once R_fitting is full (Algorithm 1)."""
-        self.mpc.observe(s[:OBS_DIM], a, s_next[:OBS_DIM])
+        n = self.task.state_dim
+        self.mpc.observe(s[:n], a, s_next[:n])
         if self.model.ready:
             self.model.refit()
 

@@ -27,10 +27,8 @@ from __future__ import annotations
 import numpy as np
 
 from vcskill.models.linear import as_vector, check_count, check_nonneg
-from vcskill.models.prior import PAPER_ETA, SpringPrior
-from vcskill.task import ACT_DIM, OBS_DIM, TaskConfig, denormalize_action, denormalize_obs
-
-_E, _DX = slice(0, 3), slice(9, 12)  # blocks of eq. (8)
+from vcskill.models.prior import PAPER_ETA, SpringPrior, check_eta
+from vcskill.task import TaskConfig, denormalize_action, denormalize_obs
 
 
 class ClampingEstimator:
@@ -41,7 +39,7 @@ class ClampingEstimator:
     task:
         Normalization (obs_scale, step limit) — the estimate is formed in SI units per DOF.
     eta0:
-        The constant η (3,) shrunk toward and returned with no data (default PAPER_ETA).
+        The constant η (n,), or (3,) per planar DOF, shrunk toward and returned with no data (default PAPER_ETA).
     window:
         FIFO length (default 5, the n of R_fitting).
     strength:
@@ -52,7 +50,7 @@ class ClampingEstimator:
         A planner on a prior that has learned "clamped" stops commanding motion along that DOF, so
         its window keeps showing no motion and it stays stuck (docs/models.md, "η online").
 
-    ``update(s, a, s')`` takes normalized (13,), (6,), (13,); ``eta`` is the current η̂ (3,),
+    ``update(s, a, s')`` takes normalized (4n+1,), (2n,), (4n+1,); ``eta`` is the current η̂ (n,),
     always in [0, 1].
     """
 
@@ -60,32 +58,31 @@ class ClampingEstimator:
 
     def __init__(self, task: TaskConfig, eta0=None, window: int = 5, strength: float = 1.0,
                  optimistic: bool = False):
-        eta0 = np.asarray(PAPER_ETA if eta0 is None else eta0, dtype=float)
-        if eta0.shape != (3,) or not np.all((eta0 >= 0) & (eta0 <= 1)):
-            raise ValueError(f"eta0: must be three probabilities in [0, 1], got {eta0}")
-        self.eta0 = eta0
+        self.eta0 = check_eta(task, PAPER_ETA if eta0 is None else eta0, "eta0")
         self.window = check_count(window, "window")
         self.strength = check_nonneg(strength, "strength")
         self.optimistic = bool(optimistic)
         self.task = task
         self._step = task.step_limit
-        self._u = np.zeros((self.window, 3))
-        self._dx = np.zeros((self.window, 3))
+        self._u = np.zeros((self.window, task.n_dof))
+        self._dx = np.zeros((self.window, task.n_dof))
         self._head = 0
         self._count = 0
-        self.eta = eta0.copy()
+        self.eta = self.eta0.copy()
 
     @staticmethod
     def commanded_realized(task: TaskConfig, s, a, s_next) -> tuple[np.ndarray, np.ndarray]:
-        """(u, Δx') in SI units (..., 3): commanded motion e_t + Δx_d,t and realized motion Δx_{t+1}."""
-        u = denormalize_obs(s, task)[..., _E] + denormalize_action(a, task)[..., :3]  # e_t + Δx_d,t (eq. 13)
-        return u, denormalize_obs(s_next, task)[..., _DX]
+        """(u, Δx') in SI units (..., n): commanded motion e_t + Δx_d,t and realized motion Δx_{t+1}."""
+        sl = task.obs_slices
+        u = denormalize_obs(s, task)[..., sl["e"]] + denormalize_action(a, task)[..., : task.n_dof]  # eq. (13)
+        return u, denormalize_obs(s_next, task)[..., sl["dx"]]
 
     def update(self, s, a, s_next) -> np.ndarray:
-        """Add one transition to the window; return the new η̂ (3,)."""
-        s = as_vector(s, OBS_DIM, "s")
-        a = as_vector(a, ACT_DIM, "a")
-        s_next = as_vector(s_next, OBS_DIM, "s_next")
+        """Add one transition to the window; return the new η̂ (n,)."""
+        t = self.task
+        s = as_vector(s, t.state_dim, "s")
+        a = as_vector(a, t.act_dim, "a")
+        s_next = as_vector(s_next, t.state_dim, "s_next")
         self._u[self._head], self._dx[self._head] = self.commanded_realized(self.task, s, a, s_next)
         self._head = (self._head + 1) % self.window
         self._count = min(self._count + 1, self.window)
@@ -93,7 +90,7 @@ class ClampingEstimator:
         return self.eta
 
     def estimate(self) -> np.ndarray:
-        """η̂ (3,) of the current window (the shrunk least-squares ratio of the module docstring)."""
+        """η̂ (n,) of the current window (the shrunk least-squares ratio of the module docstring)."""
         u, dx = self._u[: self._count], self._dx[: self._count]
         pseudo = self.strength * self._step**2  # κ u0²
         num = (u * dx).sum(axis=0) + pseudo * (1.0 - self.eta0)

@@ -26,7 +26,8 @@ class PriorAndFit(LocalModel):
         else:
             self.prior = SpringPrior(task, eta=eta, n=n, default_var=default_var, p_floor=p_floor)
         self.eta_online = bool(eta_online)
-        self.linear = LinearGaussianFit(n=n, ridge=ridge, noise_floor=noise_floor, fallback_var=default_var)
+        self.linear = LinearGaussianFit(n=n, ridge=ridge, noise_floor=noise_floor, fallback_var=default_var, task=task)
+        self.state_dim, self.act_dim = task.state_dim, task.act_dim
         self.n = self.linear.n
         self.min_samples = self.n if min_samples is None else check_count(min_samples, "min_samples")
         if self.min_samples > self.n:

@@ -7,6 +7,8 @@ Gain (18):              K_t = P_{t+1|t} (P_{t+1|t} + R_{t+1})⁻¹.
 Posterior (17):         ŝ_{t+1} = ŝ_{t+1|t} + K_t (z_{t+1} − ŝ_{t+1|t}),
                         P_{t+1} = P_{t+1|t} − K_t P_{t+1|t}.
 
+Sizes follow the task: s of N = 4n + 1 entries (13 planar, 25 spatial), a of 2n.
+
 Choices the paper leaves open (docs/models.md):
 
 * ``p_mode="one_step"`` (default): P_{t+1|t} = the average error covariance of the prior's last
@@ -23,7 +25,7 @@ Choices the paper leaves open (docs/models.md):
   (1 + 1/N + x̃ᵀ(XcᵀXc + NλI)⁻¹x̃). ``r_mode="conditional"``: eq. (12)'s R (+ noise floor), the
   residual scatter — ≈ 0 when 5 samples fit 19 parameters exactly, which makes K ≈ I and KLMF ≈
   Linear.
-* ``P_fixed`` / ``R_fixed``: constant (13, 13) matrices replacing the estimates (ablations, tests).
+* ``P_fixed`` / ``R_fixed``: constant (N, N) matrices replacing the estimates (ablations, tests).
 * Before the buffer holds ``min_samples`` (default n) transitions the prior alone predicts
   (``ready`` False until n), as Algorithm 1 refits only when R_fitting is full.
 """
@@ -34,17 +36,15 @@ import numpy as np
 
 from vcskill.models.fusion import PriorAndFit
 from vcskill.models.linear import DEFAULT_VAR, as_vector
-from vcskill.task import ACT_DIM, OBS_DIM, TaskConfig
-
-_I = np.eye(OBS_DIM)
+from vcskill.task import TaskConfig
 
 
-def _fixed(M, name: str) -> np.ndarray | None:
+def _fixed(M, name: str, dim: int) -> np.ndarray | None:
     if M is None:
         return None
     M = np.asarray(M, dtype=float)
-    if M.shape != (OBS_DIM, OBS_DIM) or not np.isfinite(M).all():
-        raise ValueError(f"{name}: must be a finite ({OBS_DIM}, {OBS_DIM}) matrix")
+    if M.shape != (dim, dim) or not np.isfinite(M).all():
+        raise ValueError(f"{name}: must be a finite ({dim}, {dim}) matrix")
     if not np.allclose(M, M.T) or np.linalg.eigvalsh(0.5 * (M + M.T)).min() < 0:
         raise ValueError(f"{name}: must be symmetric positive semi-definite")
     return 0.5 * (M + M.T)
@@ -69,7 +69,7 @@ class KalmanLocalModel(PriorAndFit):
         Prior error covariance floor and its value before any error was seen
         (:class:`SpringPrior`).
     P_fixed, R_fixed:
-        Optional constant P_{t+1|t} / R (13, 13), symmetric PSD, overriding the estimates.
+        Optional constant P_{t+1|t} / R (N, N), symmetric PSD, overriding the estimates.
     min_samples:
         Transitions needed before fusing (1 ≤ min_samples ≤ n; default n).
     residual_fit:
@@ -79,8 +79,8 @@ class KalmanLocalModel(PriorAndFit):
         η0 = ``eta``, κ = ``eta_strength``, η̂ ≤ η0 if ``eta_optimistic``); off by default (the
         paper's constant η).
 
-    Attributes after each fused ``predict``/``linearize``: ``gain`` K (13, 13) (zeros while the
-    prior alone predicts), ``P_pred`` P_{t+1|t}, ``R`` R_{t+1} (13, 13).
+    Attributes after each fused ``predict``/``linearize``: ``gain`` K (N, N) (zeros while the
+    prior alone predicts), ``P_pred`` P_{t+1|t}, ``R`` R_{t+1} (N, N).
     """
 
     def __init__(
@@ -115,11 +115,13 @@ class KalmanLocalModel(PriorAndFit):
         # prior's sensitivity instead of the ridge's zero slope, and K (Bl − Bp) cannot turn the
         # prior's large ∂e/∂Δx_d into spurious cross-DOF slopes.
         self.r_mode = r_mode
-        self.P_fixed = _fixed(P_fixed, "P_fixed")
-        self.R_fixed = _fixed(R_fixed, "R_fixed")
-        self._next = np.zeros((self.n, OBS_DIM))
+        N = self.state_dim
+        self.P_fixed = _fixed(P_fixed, "P_fixed", N)
+        self.R_fixed = _fixed(R_fixed, "R_fixed", N)
+        self._I = np.eye(N)
+        self._next = np.zeros((self.n, N))
         """s' of each transition in the fit's ring buffer, row for row (residual_fit)."""
-        self.gain = np.zeros((OBS_DIM, OBS_DIM))
+        self.gain = np.zeros((N, N))
         self.P_pred: np.ndarray | None = None
         self.R: np.ndarray | None = None
 
@@ -127,8 +129,8 @@ class KalmanLocalModel(PriorAndFit):
     def update(self, s, a, s_next) -> None:
         if not self.residual_fit:
             return super().update(s, a, s_next)
-        s, a = as_vector(s, OBS_DIM, "s"), as_vector(a, ACT_DIM, "a")
-        s_next = as_vector(s_next, OBS_DIM, "s_next")
+        s, a = as_vector(s, self.state_dim, "s"), as_vector(a, self.act_dim, "a")
+        s_next = as_vector(s_next, self.state_dim, "s_next")
         self.prior.update(s, a, s_next)
         self._next[self.linear.buffer.next_row] = s_next
         self.linear.update(s, a, s_next - self.prior.mean(s, a))
@@ -140,19 +142,19 @@ class KalmanLocalModel(PriorAndFit):
         their own update would make z = ŝ'_prior + fit wrong at the very points fitted."""
         buffer = self.linear.buffer
         for row, x in enumerate(buffer.X):
-            buffer.Y[row] = self._next[row] - self.prior.mean(x[:OBS_DIM], x[OBS_DIM:])  # s' − ŝ'(13) for (12)
+            buffer.Y[row] = self._next[row] - self.prior.mean(x[: self.state_dim], x[self.state_dim:])  # s' − ŝ'(13) for (12)
         self.linear.update_fitted()
 
     def reset(self) -> None:
         super().reset()
-        self.gain = np.zeros((OBS_DIM, OBS_DIM))
+        self.gain = np.zeros_like(self._I)
 
     def predict(self, s, a) -> tuple[np.ndarray, np.ndarray]:
-        """Posterior mean ŝ_{t+1} (13,) and covariance P_{t+1} (13, 13) of eq. (17)."""
-        s = as_vector(s, OBS_DIM, "s")
-        a = as_vector(a, ACT_DIM, "a")
+        """Posterior mean ŝ_{t+1} (N,) and covariance P_{t+1} (N, N) of eq. (17)."""
+        s = as_vector(s, self.state_dim, "s")
+        a = as_vector(a, self.act_dim, "a")
         if not self.fusing:
-            self.gain = np.zeros((OBS_DIM, OBS_DIM))
+            self.gain = np.zeros_like(self._I)
             return self.prior.mean(s, a), self.prior.P.copy()
         mean, cov, _, _ = self._fuse(s, a)
         return mean, cov
@@ -163,10 +165,10 @@ class KalmanLocalModel(PriorAndFit):
         ŝ = (I − K)(A_p x + c_p) + K (A_l x + c_l) around x = [s, a], so
         A = (I − K) A_p + K A_l, B = (I − K) B_p + K B_l, c = ŝ − A s − B a.
         """
-        s = as_vector(s, OBS_DIM, "s")
-        a = as_vector(a, ACT_DIM, "a")
+        s = as_vector(s, self.state_dim, "s")
+        a = as_vector(a, self.act_dim, "a")
         if not self.fusing:
-            self.gain = np.zeros((OBS_DIM, OBS_DIM))
+            self.gain = np.zeros_like(self._I)
             return self.prior.linearize(s, a)
         mean, _, Ap, Bp = self._fuse(s, a)
         if Ap is None:
@@ -183,7 +185,7 @@ class KalmanLocalModel(PriorAndFit):
     def _fuse(self, s: np.ndarray, a: np.ndarray):
         """Eqs. (14, 17, 18) at (s, a); sets gain, P_pred, R.
 
-        Returns (mean (13,), cov (13, 13), A_p, B_p), the prior's Jacobian if it was needed
+        Returns (mean (N,), cov (N, N), A_p, B_p), the prior's Jacobian if it was needed
         (``p_mode="propagated"``), else (None, None).
         """
         prior = self.prior
@@ -196,7 +198,7 @@ class KalmanLocalModel(PriorAndFit):
             P = prior.P  # average error covariance of the prior's last n one-step predictions
         else:
             Ap, Bp, _ = prior.linearize(s, a)  # A_p is F_t (15) in normalized coordinates
-            P = Ap @ prior.P @ Ap.T + prior.p_floor * _I  # eq. (14): P_{t+1|t} = F P_{t|t} Fᵀ
+            P = Ap @ prior.P @ Ap.T + prior.p_floor * self._I  # eq. (14): P_{t+1|t} = F P_{t|t} Fᵀ
         x = np.concatenate([s, a])
         z = self.linear.mean_x(x)  # eq. (12)
         if self.residual_fit:

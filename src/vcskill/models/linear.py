@@ -1,6 +1,7 @@
 """Linear: the empirical Gaussian linear fit of eq. (12) over the last n transitions.
 
-A FIFO ``R_fitting`` of the last n transitions (x_i = [s_i, a_i] (19,), y_i = s_{i+1} (13,))
+A FIFO ``R_fitting`` of the last n transitions (x_i = [s_i, a_i] (19,), y_i = s_{i+1} (13,) for the
+planar task; (37,) and (25,) for the spatial one — every size follows the task's DOFs)
 gives the empirical mean μ = [μ1, μ2] and covariance Σ = [[Σ11, Σ12], [Σ21, Σ22]] (divided
 by N, the maximum-likelihood estimate), and eq. (12) conditions it:
 
@@ -23,7 +24,7 @@ import numpy as np
 from vcskill.models.base import LocalModel
 from vcskill.task import ACT_DIM, OBS_DIM
 
-IN_DIM = OBS_DIM + ACT_DIM  # 19: x = [s, a]
+IN_DIM = OBS_DIM + ACT_DIM  # 19: x = [s, a] of the planar task (any task: state_dim + act_dim)
 
 #: Default per-component variance (normalized units²) when a model has no data to estimate a
 #: covariance from: the paper's Table I Prior row, E‖err‖² ≈ 0.1882² + 0.1051² ≈ 0.0465,
@@ -58,22 +59,24 @@ def check_nonneg(value, name: str, positive: bool = False) -> float:
 
 
 class TransitionBuffer:
-    """FIFO of the last ``n`` transitions as arrays X (N, 19) = [s, a] and Y (N, 13) = s'.
+    """FIFO of the last ``n`` transitions as arrays X (N, in_dim) = [s, a] and Y (N, out_dim) = s' (the planar
+    task's 19 and 13 by default).
 
     Storage is a ring: once full, a new transition overwrites the oldest. The rows are not in
     time order; every statistic computed from them (means, covariances) does not care.
     """
 
-    def __init__(self, n: int):
+    def __init__(self, n: int, in_dim: int = IN_DIM, out_dim: int = OBS_DIM):
         self.n = check_count(n, "n")
-        self._Z = np.zeros((self.n, IN_DIM + OBS_DIM))  # rows [s, a, s'], one array for one covariance
+        self.in_dim, self.out_dim = in_dim, out_dim
+        self._Z = np.zeros((self.n, in_dim + out_dim))  # rows [s, a, s'], one array for one covariance
         self._head = 0
         self.count = 0
 
     def push(self, x: np.ndarray, y: np.ndarray) -> None:
         row = self._Z[self._head]
-        row[:IN_DIM] = x
-        row[IN_DIM:] = y
+        row[: self.in_dim] = x
+        row[self.in_dim:] = y
         self._head = (self._head + 1) % self.n
         self.count = min(self.count + 1, self.n)
 
@@ -88,18 +91,18 @@ class TransitionBuffer:
 
     @property
     def Z(self) -> np.ndarray:
-        """Joint rows [s, a, s'] of the stored transitions, shape (N, 32) (a view)."""
+        """Joint rows [s, a, s'] of the stored transitions, shape (N, in_dim + out_dim) (a view)."""
         return self._Z[: self.count]
 
     @property
     def X(self) -> np.ndarray:
-        """Inputs [s, a] of the stored transitions, shape (N, 19) (a view)."""
-        return self._Z[: self.count, :IN_DIM]
+        """Inputs [s, a] of the stored transitions, shape (N, in_dim) (a view)."""
+        return self._Z[: self.count, : self.in_dim]
 
     @property
     def Y(self) -> np.ndarray:
-        """Next states of the stored transitions, shape (N, 13) (a view)."""
-        return self._Z[: self.count, IN_DIM:]
+        """Next states of the stored transitions, shape (N, out_dim) (a view)."""
+        return self._Z[: self.count, self.in_dim:]
 
 
 class LinearGaussianFit(LocalModel):
@@ -133,6 +136,9 @@ class LinearGaussianFit(LocalModel):
         n = 5 a 19-input fit is (nearly) exact, N − df → 0.
     fallback_var:
         Per-component variance returned before any transition is stored.
+    task:
+        Sizes the fit: s of ``task.state_dim``, a of ``task.act_dim`` (default None: the planar task's
+        13 and 6).
 
     Fall-backs: with no transition, ``predict`` returns s' = s (persistence) with covariance
     ``fallback_var·I`` and ``linearize`` returns (I, 0, 0). With one transition Σ = 0, and eq.
@@ -146,20 +152,24 @@ class LinearGaussianFit(LocalModel):
         noise_floor: float = 1e-4,
         min_dof: float = 1.0,
         fallback_var: float = DEFAULT_VAR,
+        task=None,
     ):
-        self.buffer = TransitionBuffer(n)
+        self.obs_dim = OBS_DIM if task is None else task.state_dim
+        self.act_dim = ACT_DIM if task is None else task.act_dim
+        self.in_dim = self.obs_dim + self.act_dim
+        self.buffer = TransitionBuffer(n, self.in_dim, self.obs_dim)
         self.n = self.buffer.n
         self.ridge = check_nonneg(ridge, "ridge", positive=True)
         self.noise_floor = check_nonneg(noise_floor, "noise_floor", positive=True)
         self.min_dof = check_nonneg(min_dof, "min_dof", positive=True)
         self.fallback_var = check_nonneg(fallback_var, "fallback_var", positive=True)
-        self._ridge_I = self.ridge * np.eye(IN_DIM)
-        self._floor_I = self.noise_floor * np.eye(OBS_DIM)
+        self._ridge_I = self.ridge * np.eye(self.in_dim)
+        self._floor_I = self.noise_floor * np.eye(self.obs_dim)
         self._fit: dict | None = None
 
     # --- LocalModel ------------------------------------------------------------------------
     def update(self, s, a, s_next) -> None:
-        self.buffer.push(self._x(s, a), as_vector(s_next, OBS_DIM, "s_next"))
+        self.buffer.push(self._x(s, a), as_vector(s_next, self.obs_dim, "s_next"))
         self._fit = None  # refit lazily on the next query
 
     def reset(self) -> None:
@@ -183,17 +193,18 @@ class LinearGaussianFit(LocalModel):
         """z (13,) and eq. (12)'s R + noise_floor·I (13, 13) at x = [s, a]."""
         x = self._x(s, a)
         if self.buffer.count == 0:
-            return x[:OBS_DIM].copy(), self.fallback_var * np.eye(OBS_DIM)
+            return x[: self.obs_dim].copy(), self.fallback_var * np.eye(self.obs_dim)
         return self.mean_x(x), self.conditional_cov()
 
     def linearize(self, s, a) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(A (13, 13), B (13, 6), c (13,)): eq. (12) is affine, z = [A B] x + c exactly."""
         self._x(s, a)
+        n = self.obs_dim
         if self.buffer.count == 0:
-            return np.eye(OBS_DIM), np.zeros((OBS_DIM, ACT_DIM)), np.zeros(OBS_DIM)
+            return np.eye(n), np.zeros((n, self.act_dim)), np.zeros(n)
         fit = self.fit()
         W = fit["W"]
-        return W[:, :OBS_DIM].copy(), W[:, OBS_DIM:].copy(), fit["mu2"] - W @ fit["mu1"]
+        return W[:, :n].copy(), W[:, n:].copy(), fit["mu2"] - W @ fit["mu1"]
 
     # --- the fit ---------------------------------------------------------------------------
     def fit(self) -> dict:
@@ -213,21 +224,22 @@ class LinearGaussianFit(LocalModel):
         Z = self.buffer.Z
         mu = Z.sum(axis=0) / N
         Zc = Z - mu
-        Sigma = Zc.T @ Zc / N  # joint empirical covariance of [x, y] (32, 32)
-        Xc, Yc = Zc[:, :IN_DIM], Zc[:, IN_DIM:]
-        Sigma11 = Sigma[:IN_DIM, :IN_DIM]
-        Sigma12 = Sigma[:IN_DIM, IN_DIM:]
+        D = self.in_dim
+        Sigma = Zc.T @ Zc / N  # joint empirical covariance of [x, y] (32, 32 planar)
+        Xc, Yc = Zc[:, :D], Zc[:, D:]
+        Sigma11 = Sigma[:D, :D]
+        Sigma12 = Sigma[:D, D:]
         G = Sigma11 + self._ridge_I  # ridge: Σ11 is singular for N ≤ 19
         # one solve for the slopes and for the hat matrix: G⁻¹ [Σ12 | Xcᵀ]
         sol = np.linalg.solve(G, np.concatenate([Sigma12, Xc.T], axis=1))
-        Wt = sol[:, :OBS_DIM]  # (19, 13) = Σ11⁻¹ Σ12
-        R = Sigma[IN_DIM:, IN_DIM:] - Sigma12.T @ Wt  # eq. (12): Σ22 − Σ21 Σ11⁻¹ Σ12
+        Wt = sol[:, : self.obs_dim]  # (19, 13 planar) = Σ11⁻¹ Σ12
+        R = Sigma[D:, D:] - Sigma12.T @ Wt  # eq. (12): Σ22 − Σ21 Σ11⁻¹ Σ12
         R = 0.5 * (R + R.T)
         E = Yc - Xc @ Wt  # in-sample residuals (N, 13)
         # hat matrix H = 11ᵀ/N + Xc (XcᵀXc + NλI)⁻¹ Xcᵀ; only its trace (the dof) is needed
-        dof = 1.0 + (Xc * sol[:, OBS_DIM:].T).sum() / N
+        dof = 1.0 + (Xc * sol[:, self.obs_dim:].T).sum() / N
         noise = E.T @ E / max(N - dof, self.min_dof) + self._floor_I
-        mu1, mu2 = mu[:IN_DIM], mu[IN_DIM:]
+        mu1, mu2 = mu[:D], mu[D:]
         self._fit = {
             "N": N, "mu": mu, "Sigma": Sigma, "mu1": mu1, "mu2": mu2, "Sigma11": Sigma11, "G": G, "W": Wt.T.copy(),
             "R": R, "noise": 0.5 * (noise + noise.T), "dof": dof,
@@ -263,13 +275,12 @@ class LinearGaussianFit(LocalModel):
     def predictive_cov_x(self, x: np.ndarray) -> np.ndarray:
         """:meth:`predictive_cov` for x = [s, a] (19,) already checked."""
         if self.buffer.count == 0:
-            return self.fallback_var * np.eye(OBS_DIM)
+            return self.fallback_var * np.eye(self.obs_dim)
         fit = self.fit()
         xt = x - fit["mu1"]
         # x̃ᵀ (XcᵀXc + NλI)⁻¹ x̃ = x̃ᵀ G⁻¹ x̃ / N, since XcᵀXc + NλI = N·G
         q = xt @ np.linalg.solve(fit["G"], xt) / fit["N"]
         return fit["noise"] * (1.0 + 1.0 / fit["N"] + q)
 
-    @staticmethod
-    def _x(s, a) -> np.ndarray:
-        return np.concatenate([as_vector(s, OBS_DIM, "s"), as_vector(a, ACT_DIM, "a")])
+    def _x(self, s, a) -> np.ndarray:
+        return np.concatenate([as_vector(s, self.obs_dim, "s"), as_vector(a, self.act_dim, "a")])

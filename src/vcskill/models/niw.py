@@ -40,11 +40,10 @@ import numpy as np
 from vcskill.models.fusion import PriorAndFit
 from vcskill.models.linear import (
     DEFAULT_VAR,
-    IN_DIM,
     as_vector,
     check_nonneg,
 )
-from vcskill.task import ACT_DIM, OBS_DIM, TaskConfig
+from vcskill.task import TaskConfig
 
 
 class NIWLocalModel(PriorAndFit):
@@ -117,14 +116,14 @@ class NIWLocalModel(PriorAndFit):
         N = pts.shape[0]
         if N == 0:
             raise ValueError("buffer: the NIW fit needs at least one transition")
-        D = IN_DIM
+        D = self.linear.in_dim
         mu_hat = pts.mean(axis=0)
         diff = pts - mu_hat
         S = diff.T @ diff / N  # empirical covariance (/N)
         S[:D, :D] += self.ridge * np.eye(D)  # the linear fit's ridge (m, n0 → 0 gives Linear)
         # NIW prior (μ0, Φ) from the spring prior's linear map at the empirical input mean
         mx = mu_hat[:D]
-        A_p, B_p, c_p = self.prior.linearize(mx[:OBS_DIM], mx[OBS_DIM:])
+        A_p, B_p, c_p = self.prior.linearize(mx[: self.state_dim], mx[self.state_dim:])
         M = np.concatenate([A_p, B_p], axis=1)  # (13, 19)
         C = S[:D, :D].copy() if self.input_cov == "empirical" else self.input_cov * np.eye(D)
         CMt = C @ M.T
@@ -145,8 +144,8 @@ class NIWLocalModel(PriorAndFit):
 
     def predict(self, s, a) -> tuple[np.ndarray, np.ndarray]:
         """Mean (13,) and covariance (13, 13) of s'."""
-        s = as_vector(s, OBS_DIM, "s")
-        a = as_vector(a, ACT_DIM, "a")
+        s = as_vector(s, self.state_dim, "s")
+        a = as_vector(a, self.act_dim, "a")
         if not self.fusing:
             return self.prior.mean(s, a), self.prior.P.copy()
         W, c, cov = self.fit()
@@ -154,12 +153,12 @@ class NIWLocalModel(PriorAndFit):
 
     def linearize(self, s, a) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(A, B, c): the NIW conditional is affine, exact."""
-        s = as_vector(s, OBS_DIM, "s")
-        a = as_vector(a, ACT_DIM, "a")
+        s = as_vector(s, self.state_dim, "s")
+        a = as_vector(a, self.act_dim, "a")
         if not self.fusing:
             return self.prior.linearize(s, a)
         W, c, _ = self.fit()
-        return W[:, :OBS_DIM].copy(), W[:, OBS_DIM:].copy(), c.copy()
+        return W[:, : self.state_dim].copy(), W[:, self.state_dim:].copy(), c.copy()
 
 
 class WeightedAverageModel(PriorAndFit):
@@ -193,8 +192,8 @@ class WeightedAverageModel(PriorAndFit):
                          eta_online=eta_online, eta_optimistic=eta_optimistic)
 
     def predict(self, s, a) -> tuple[np.ndarray, np.ndarray]:
-        s = as_vector(s, OBS_DIM, "s")
-        a = as_vector(a, ACT_DIM, "a")
+        s = as_vector(s, self.state_dim, "s")
+        a = as_vector(a, self.act_dim, "a")
         s_prior = self.prior.mean(s, a)
         if not self.fusing:
             return s_prior, self.prior.P.copy()
@@ -205,8 +204,8 @@ class WeightedAverageModel(PriorAndFit):
         return mean, cov
 
     def linearize(self, s, a) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        s = as_vector(s, OBS_DIM, "s")
-        a = as_vector(a, ACT_DIM, "a")
+        s = as_vector(s, self.state_dim, "s")
+        a = as_vector(a, self.act_dim, "a")
         Ap, Bp, cp = self.prior.linearize(s, a)
         if not self.fusing:
             return Ap, Bp, cp

@@ -1,23 +1,25 @@
 """Costs for the iLQG planner: the task cost −r of eq. (10) and a generic quadratic cost.
 
 **TaskCost** works in normalized coordinates (``vcskill.task.normalize_obs`` /
-``normalize_action``), where the quantities of eq. (10) read
+``normalize_action``), where the quantities of eq. (10) read, for a task of n DOFs (planar n = 3:
+s'[10], s'[3:6], a[3:6]; spatial n = 6: s'[19], s'[6:12], a[6:12])
 
-    Δy_{t+1}/Δy_d^Lmt = s'[10],    f_{t+1}/f^upperLmt = s'[3:6],    k_t/k^upperLmt = (a[3:6] + 1)/2,
+    Δy_{t+1}/Δy_d^Lmt = s'[3n+1],    f_{t+1}/f^upperLmt = s'[n:2n],    k_t/k^upperLmt = (a[n:2n] + 1)/2,
 
 so that (with (w_dis, w_f, w_stf) of the task, eq. 10)
 
-    −r_t = w_dis s'[10] + w_f ‖s'[3:6]‖∞² + w_stf ‖(a[3:6] + 1)/2‖∞²      (r_end aside).
+    −r_t = w_dis s'[3n+1] + w_f ‖s'[n:2n]‖∞² + w_stf ‖(a[n:2n] + 1)/2‖∞²      (r_end aside).
 
 **Smoothing of the ∞-norms.** ‖v‖∞² = max_i v_i² is replaced by the log-sum-exp soft maximum of
 the squares, with temperature τ::
 
-    smax_τ(v) = τ log Σ_i exp(v_i²/τ),      0 ≤ smax_τ(v) − ‖v‖∞² ≤ τ log N      (N = 3 here),
+    smax_τ(v) = τ log Σ_i exp(v_i²/τ),      0 ≤ smax_τ(v) − ‖v‖∞² ≤ τ log N      (N = n, the DOFs),
 
 (the lower bound: the largest term alone; the upper: N equal terms). It is C^∞, convex (a convex
 increasing function of the convex v_i²) and its exact Hessian is positive semi-definite, so the
-planner needs no Gauss–Newton approximation. With τ = 0.01 the error is ≤ 0.011 per ∞-norm term,
-i.e. the smoothed −r exceeds the true one by at most (w_f + w_stf) τ log 3 ≈ 0.012 per step.
+planner needs no Gauss–Newton approximation. With τ = 0.01 the error is ≤ 0.011 per ∞-norm term
+(planar; 0.018 spatial), i.e. the smoothed −r exceeds the true one by at most (w_f + w_stf) τ log n
+≈ 0.012 per step (0.020 spatial).
 
 **Overload (eq. 11).** The overload branch r_end = −1 for |f_i| > f_i^Lmt is a step, useless to a
 gradient method; it is replaced by a convex softplus hinge per DOF on the normalized wrench::
@@ -28,7 +30,7 @@ a smooth version of w_over·max(0, |f| − 1): 0 < φ(f) − w_over·max(0, |f| 
 the excess being largest at |f| = 1 and decaying as e^{−β(1 − |f|)} inside the limits. Defaults
 w_over = 10 (an overshoot of 10 % of the limit costs as much as the −1 of eq. 11), β = 20.
 
-**Progress (optional).** −w_ξ s'[12] rewards insertion depth ξ (default w_ξ = 0: eq. 10 has none;
+**Progress (optional).** −w_ξ s'[4n] rewards insertion depth ξ (default w_ξ = 0: eq. 10 has none;
 the success bonus r_end = +1 of eq. 11 is not modelled).
 
 **Stage split.** r_t(a_t, s_{t+1}) of eq. (10) scores an action and the state it leads to, so the
@@ -43,13 +45,7 @@ import math
 
 import numpy as np
 
-from vcskill.task import ACT_DIM, OBS_DIM, OBS_SLICES, TaskConfig
-
-_E = OBS_SLICES["e"]  # normalized deviation e/(f^Lmt/k^Lmt), s[0:3]
-_F = OBS_SLICES["f"]  # normalized wrench f/f^Lmt, s[3:6]
-_DY = OBS_SLICES["dx"].start + 1  # normalized Δy/Δy_d^Lmt, s[10]
-_XI = OBS_SLICES["xi"].start  # insertion fraction ξ, s[12]
-_K = slice(3, 6)  # stiffness part of the normalized action
+from vcskill.task import TaskConfig
 
 
 def _smax_sq(v: list[float], tau: float) -> tuple[float, list[float]]:
@@ -101,7 +97,8 @@ def _sigmoid(y: float) -> float:
 class TaskCost:
     """−r of eq. (10) in normalized coordinates, smoothed, plus the overload penalty of eq. (11).
 
-    State s: normalized observation (13,) of eq. (8); action a: normalized action (6,) in [−1, 1].
+    State s: normalized state (4n+1,) of eq. (8); action a: normalized action (2n,) in [−1, 1]; n the
+    task's DOFs.
     Implements the ``vcskill.planning.ilqg.Cost`` protocol; see the module docstring for the
     terms, the smoothing and its error bounds.
     """
@@ -114,7 +111,7 @@ class TaskCost:
         overload_weight: float = 10.0,
         overload_sharpness: float = 20.0,
         progress_weight: float = 0.0,
-        action_weights=(0.0,) * 6,
+        action_weights=None,
         energy_weight: float = 0.0,
     ):
         for name, value in (
@@ -127,6 +124,14 @@ class TaskCost:
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name}: must be a non-negative finite number, got {value!r}")
         self.task = task
+        n = task.n_dof
+        self.state_dim, self.act_dim = task.state_dim, task.act_dim
+        sl = task.obs_slices
+        self._E = sl["e"]  # normalized deviation e/(f^Lmt/k^Lmt), s[0:n]
+        self._F = sl["f"]  # normalized wrench f/f^Lmt, s[n:2n]
+        self._DY = task.dy_index  # normalized Δy/Δy_d^Lmt, s[3n+1]
+        self._XI = task.xi_index  # insertion fraction ξ, s[4n]
+        self._K = slice(n, 2 * n)  # stiffness part of the normalized action
         self.w_dis, self.w_f, self.w_stf = (float(w) for w in task.reward_weights)
         self.temperature = float(temperature)
         """τ of the log-sum-exp soft maximum."""
@@ -136,51 +141,53 @@ class TaskCost:
         """β of the softplus hinge (in 1/normalized wrench)."""
         self.progress_weight = float(progress_weight)
         """w_ξ of the optional progress bonus −w_ξ ξ'."""
-        weights = np.asarray(action_weights, dtype=float)
-        if weights.shape != (ACT_DIM,) or not np.all(np.isfinite(weights)) or np.any(weights < 0):
-            raise ValueError(f"action_weights: must be {ACT_DIM} non-negative numbers, got {action_weights!r}")
+        weights = np.zeros(self.act_dim) if action_weights is None else np.asarray(action_weights, dtype=float)
+        if weights.shape != (self.act_dim,) or not np.all(np.isfinite(weights)) or np.any(weights < 0):
+            raise ValueError(f"action_weights: must be {self.act_dim} non-negative numbers, got {action_weights!r}")
         if not (math.isfinite(energy_weight) and energy_weight >= 0):
             raise ValueError(f"energy_weight: must be a non-negative finite number, got {energy_weight!r}")
         self.action_weights = weights
         """w_a: optional trust-region cost Σ w_a,i (a_i − ā_i)² (not in the paper): a local model fitted
         on 5 transitions says little far from them, so the planner is kept near ``action_center``."""
-        self.action_center = np.zeros(ACT_DIM)
-        """ā (6,), set by the MPC each step (e.g. no increment, the previous stiffness)."""
+        self.action_center = np.zeros(self.act_dim)
+        """ā (2n,), set by the MPC each step (e.g. no increment, the previous stiffness)."""
         self.energy_weight = float(energy_weight)
         """w_p: optional cost w_p ‖e'‖² on the predicted normalized deviation — the largest possible
         potential energy ½ k^Lmt e² of eq. (6) in units of (f^Lmt)²/k^Lmt (not in the paper)."""
 
     @property
     def smoothing_error_bound(self) -> float:
-        """Upper bound on (smoothed − exact) of the ∞-norm terms per step: (w_f + w_stf) τ log 3."""
-        return (self.w_f + self.w_stf) * self.temperature * math.log(3.0)
+        """Upper bound on (smoothed − exact) of the ∞-norm terms per step: (w_f + w_stf) τ log n."""
+        return (self.w_f + self.w_stf) * self.temperature * math.log(float(self.task.n_dof))
 
-    # --- the two stage terms (3-vectors as Python floats: numpy overhead dominates at this size) ---
+    # --- the two stage terms (n-vectors as Python floats: numpy overhead dominates at this size) ---
     def action_cost(self, a: np.ndarray) -> float:
-        """c_a(a) = w_stf smax_τ((a[3:6] + 1)/2), the stiffness term of eq. (10); a (6,)."""
-        k01 = [0.5 * (ai + 1.0) for ai in a[_K].tolist()]  # k/k^Lmt
+        """c_a(a) = w_stf smax_τ((a[n:2n] + 1)/2), the stiffness term of eq. (10); a (2n,)."""
+        k01 = [0.5 * (ai + 1.0) for ai in a[self._K].tolist()]  # k/k^Lmt
         d = a - self.action_center
         return self.w_stf * _smax_sq(k01, self.temperature)[0] + float(self.action_weights @ (d * d))
 
     def state_cost(self, s: np.ndarray) -> float:
-        """c_s(s') = w_dis s'[10] + w_f smax_τ(s'[3:6]) + Σ_i φ(s'[3+i]) − w_ξ s'[12]; s (13,)."""
-        f = s[_F].tolist()
+        """c_s(s') = w_dis s'[3n+1] + w_f smax_τ(s'[n:2n]) + Σ_i φ(s'[n+i]) − w_ξ s'[4n]; s (4n+1,)."""
+        _E = self._E
+        f = s[self._F].tolist()
         beta = self.overload_sharpness
         overload = sum(_softplus(beta * (fi - 1.0)) + _softplus(-beta * (fi + 1.0)) for fi in f)
         return float(
-            self.w_dis * s[_DY]  # eq. (10), displacement
+            self.w_dis * s[self._DY]  # eq. (10), displacement
             + self.w_f * _smax_sq(f, self.temperature)[0]  # eq. (10), force
             + self.overload_weight / beta * overload  # eq. (11), overload branch (smoothed)
-            - self.progress_weight * s[_XI]
+            - self.progress_weight * s[self._XI]
             + self.energy_weight * float(s[_E] @ s[_E])  # eq. (6), largest possible potential energy
         )
 
     def action_cost_derivatives(self, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Gradient (6,) and exact Hessian (6, 6) of ``action_cost``."""
+        """Gradient (2n,) and exact Hessian (2n, 2n) of ``action_cost``."""
+        _K = self._K
         k01 = [0.5 * (ai + 1.0) for ai in a[_K].tolist()]
         _, g, h = _smax_sq_derivatives(k01, self.temperature)
-        grad = np.zeros(ACT_DIM)
-        hess = np.zeros((ACT_DIM, ACT_DIM))
+        grad = np.zeros(self.act_dim)
+        hess = np.zeros((self.act_dim, self.act_dim))
         grad[_K] = g
         grad[_K] *= 0.5 * self.w_stf  # chain rule through k/k^Lmt = (a + 1)/2
         hess[_K, _K] = h
@@ -190,14 +197,15 @@ class TaskCost:
         return grad, hess
 
     def state_cost_derivatives(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Gradient (13,) and exact Hessian (13, 13) of ``state_cost``."""
+        """Gradient (4n+1,) and exact Hessian (4n+1, 4n+1) of ``state_cost``."""
+        _E, _F = self._E, self._F
         f = s[_F].tolist()
         beta = self.overload_sharpness
         w_f = self.w_f
         w_over = self.overload_weight
         _, g, h = _smax_sq_derivatives(f, self.temperature)
-        grad = np.zeros(OBS_DIM)
-        hess = np.zeros((OBS_DIM, OBS_DIM))
+        grad = np.zeros(self.state_dim)
+        hess = np.zeros((self.state_dim, self.state_dim))
         for i, fi in enumerate(f):
             sig_hi = _sigmoid(beta * (fi - 1.0))  # φ' = w_over (σ_hi − σ_lo), φ'' = w_over β Σ σ(1 − σ)
             sig_lo = _sigmoid(-beta * (fi + 1.0))
@@ -205,11 +213,11 @@ class TaskCost:
             h[i] = [w_f * hij for hij in h[i]]
             h[i][i] += w_over * beta * (sig_hi * (1.0 - sig_hi) + sig_lo * (1.0 - sig_lo))
         grad[_F] = g
-        grad[_DY] = self.w_dis
-        grad[_XI] = -self.progress_weight
+        grad[self._DY] = self.w_dis
+        grad[self._XI] = -self.progress_weight
         grad[_E] = 2.0 * self.energy_weight * s[_E]
         hess[_F, _F] = h
-        hess[_E, _E] = 2.0 * self.energy_weight * np.eye(3)
+        hess[_E, _E] = 2.0 * self.energy_weight * np.eye(self.task.n_dof)
         return grad, hess
 
     # --- the ilqg Cost protocol -----------------------------------------------------------
@@ -221,20 +229,20 @@ class TaskCost:
         return value
 
     def running_derivatives(self, x: np.ndarray, u: np.ndarray, t: int):
-        """(l_x (13,), l_u (6,), l_xx (13, 13), l_uu (6, 6), l_ux (6, 13)); l_ux = 0."""
+        """(l_x (4n+1,), l_u (2n,), l_xx, l_uu, l_ux (2n, 4n+1)); l_ux = 0."""
         l_u, l_uu = self.action_cost_derivatives(u)
         if t > 0:
             l_x, l_xx = self.state_cost_derivatives(x)
         else:
-            l_x, l_xx = np.zeros(OBS_DIM), np.zeros((OBS_DIM, OBS_DIM))
-        return l_x, l_u, l_xx, l_uu, np.zeros((ACT_DIM, OBS_DIM))
+            l_x, l_xx = np.zeros(self.state_dim), np.zeros((self.state_dim, self.state_dim))
+        return l_x, l_u, l_xx, l_uu, np.zeros((self.act_dim, self.state_dim))
 
     def terminal(self, x: np.ndarray) -> float:
         """l_f(s_H) = c_s(s_H)."""
         return self.state_cost(x)
 
     def terminal_derivatives(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(l_x (13,), l_xx (13, 13)) of the terminal cost."""
+        """(l_x (4n+1,), l_xx (4n+1, 4n+1)) of the terminal cost."""
         return self.state_cost_derivatives(x)
 
 

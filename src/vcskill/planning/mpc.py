@@ -17,7 +17,7 @@ import numpy as np
 from vcskill.models.base import LocalModel
 from vcskill.planning.cost import TaskCost
 from vcskill.planning.ilqg import Cost, Dynamics, ILQGResult, ilqg, linear_dynamics
-from vcskill.task import ACT_DIM, OBS_DIM, TaskConfig
+from vcskill.task import TaskConfig
 
 #: iLQG settings of the MPC. At most 10 iterations bound the latency (one H = 1 solve: ~0.8 ms
 #: median, docs/planning.md); tol_fun = 1e-6 and tol_grad = 1e-4 resolve the action to ~1e-3,
@@ -28,7 +28,7 @@ MPC_ILQG_DEFAULTS = {"max_iter": 10, "tol_fun": 1e-6, "tol_grad": 1e-4}
 def model_dynamics(model: LocalModel, *, use_predict: bool = False) -> Dynamics:
     """Adapt a LocalModel to the iLQG dynamics interface.
 
-    Returns ``dynamics(s (13,), a (6,)) -> (s_next (13,), A (13, 13), B (13, 6))`` with
+    Returns ``dynamics(s (4n+1,), a (2n,)) -> (s_next (4n+1,), A (4n+1, 4n+1), B (4n+1, 2n))`` with
     (A, B, c) = model.linearize(s, a) and s_next = A s + B a + c — the linearization evaluated
     at its own point, one model call per step. ``use_predict=True`` takes s_next from
     ``model.predict(s, a)[0]`` instead (for a model whose linearize is not exact at the point).
@@ -48,14 +48,15 @@ def model_dynamics(model: LocalModel, *, use_predict: bool = False) -> Dynamics:
 
 
 class MPCPolicy:
-    """Receding-horizon iLQG policy: normalized observation (13,) -> normalized action (6,).
+    """Receding-horizon iLQG policy: normalized state (8) (4n+1,) -> normalized action (2n,), sized by the
+    task's DOFs (13 -> 6 planar, 25 -> 12 spatial).
 
     model: the LocalModel being fitted (e.g. KLMF); it is fed by ``observe`` and emptied by
     ``reset``. task: the TaskConfig (reward weights and limits of the cost). horizon: H ≥ 1.
     prior: a LocalModel planned on while ``model.ready`` is False (None: always plan on
     ``model``); it is never updated. cost: defaults to ``TaskCost(task)``. initial_action: the
-    first warm start, shape (6,) (default: zeros — half stiffness, no reference motion).
-    action_low, action_high: a tighter normalized box inside [−1, 1]^6 for the planner, shape (6,)
+    first warm start, shape (2n,) (default: zeros — half stiffness, no reference motion).
+    action_low, action_high: a tighter normalized box inside [−1, 1]^6 for the planner, shape (2n,)
     (e.g. a minimum stiffness: on the clamped-spring prior (13) the predicted motion does not
     depend on k, so the cost alone drives k to 0).
     warm_start: start each solve from the previous solution shifted by one step.
@@ -93,11 +94,12 @@ class MPCPolicy:
         self.task = task
         self.horizon = int(horizon)
         self.cost = TaskCost(task) if cost is None else cost
+        self.act_dim, self.obs_dim = task.act_dim, task.state_dim
         if initial_action is None:
-            initial_action = np.zeros(ACT_DIM)
+            initial_action = np.zeros(self.act_dim)
         initial_action = np.asarray(initial_action, dtype=float)
-        if initial_action.shape != (ACT_DIM,) or not np.isfinite(initial_action).all():
-            raise ValueError(f"initial_action: expected {ACT_DIM} finite numbers, got {initial_action!r}")
+        if initial_action.shape != (self.act_dim,) or not np.isfinite(initial_action).all():
+            raise ValueError(f"initial_action: expected {self.act_dim} finite numbers, got {initial_action!r}")
         self.initial_action = np.clip(initial_action, -1.0, 1.0)
         self.warm_start = warm_start
         self.relinearize = relinearize
@@ -116,13 +118,12 @@ class MPCPolicy:
         self.planned_on_prior = False
         """Whether the latest ``act`` planned on the prior."""
 
-    @staticmethod
-    def _box(value, default: float, name: str) -> np.ndarray:
+    def _box(self, value, default: float, name: str) -> np.ndarray:
         if value is None:
-            return np.full(ACT_DIM, default)
+            return np.full(self.act_dim, default)
         box = np.asarray(value, dtype=float)
-        if box.shape != (ACT_DIM,) or not (np.abs(box) <= 1.0).all():
-            raise ValueError(f"{name}: expected {ACT_DIM} numbers in [-1, 1], got {value!r}")
+        if box.shape != (self.act_dim,) or not (np.abs(box) <= 1.0).all():
+            raise ValueError(f"{name}: expected {self.act_dim} numbers in [-1, 1], got {value!r}")
         return box
 
     def _initial_plan(self) -> np.ndarray:
@@ -132,10 +133,10 @@ class MPCPolicy:
         return np.tile(self.initial_action, (self.horizon, 1))
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        """The first action of the plan from ``obs`` (13,), shape (6,) inside [action_low, action_high]."""
+        """The first action of the plan from ``obs`` (4n+1,), shape (2n,) inside [action_low, action_high]."""
         obs = np.asarray(obs, dtype=float)
-        if obs.shape != (OBS_DIM,):
-            raise ValueError(f"obs: expected shape ({OBS_DIM},), got {obs.shape}")
+        if obs.shape != (self.obs_dim,):
+            raise ValueError(f"obs: expected shape ({self.obs_dim},), got {obs.shape}")
         if not np.isfinite(obs).all():
             raise ValueError("obs: contains NaN or inf")
         self.planned_on_prior = self.prior is not None and not self.model.ready
@@ -146,7 +147,7 @@ class MPCPolicy:
             planning_model = self.prior if self.planned_on_prior else self.model
             dynamics = linear_dynamics(*planning_model.linearize(obs, np.clip(u_init[0], self.lower, self.upper)))
         if self._bounds is None:  # (H, m) once: ilqg then skips broadcasting on every call
-            self._bounds = tuple(np.ascontiguousarray(np.broadcast_to(b, (self.horizon, ACT_DIM)))
+            self._bounds = tuple(np.ascontiguousarray(np.broadcast_to(b, (self.horizon, self.act_dim)))
                                  for b in (self.lower, self.upper))
         result = ilqg(obs, u_init, dynamics, self.cost, *self._bounds, **self.ilqg_options)
         self.last_result = result
@@ -156,18 +157,20 @@ class MPCPolicy:
     __call__ = act
 
     def observe(self, s: np.ndarray, a: np.ndarray, s_next: np.ndarray) -> None:
-        """Feed one transition (s (13,), a (6,), s_next (13,)) to the model (Algorithm 1)."""
+        """Feed one transition (s (4n+1,), a (2n,), s_next (4n+1,)) to the model (Algorithm 1)."""
         self.model.update(s, a, s_next)
         if hasattr(self.cost, "action_center"):
             # trust region around what was just tried: no increment, the stiffness just used
-            self.cost.action_center[3:] = np.asarray(a, dtype=float)[3:]
+            n = self.task.n_dof
+            self.cost.action_center[n:] = np.asarray(a, dtype=float)[n:]
 
     def reset(self) -> None:
         """Empty the model's fitting buffer and forget the warm start (end of an episode)."""
         self.model.reset()
         if hasattr(self.cost, "action_center"):
+            n = self.task.n_dof
             self.cost.action_center[:] = 0.0
-            self.cost.action_center[3:] = self.initial_action[3:]
+            self.cost.action_center[n:] = self.initial_action[n:]
         self._plan = None
         self.last_result = None
         self.planned_on_prior = False

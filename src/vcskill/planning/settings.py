@@ -55,9 +55,11 @@ class PlannerSettings:
     residual_fit: bool = False
     """Fit eq. (12) to the prior's residual s' − ŝ'_prior (KalmanLocalModel); False: to s'."""
     stiffness_floor: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    """Least k/k^Lmt per DOF the planner may choose (0: the box of eq. 3)."""
+    """Least k/k^Lmt per DOF the planner may choose (0: the box of eq. 3). Like ``eta``, per planar DOF
+    (x, y, w), each DOF of a spatial task taking its kind's value (TaskConfig.per_dof), or one per DOF."""
     action_weights: tuple[float, ...] = (0.0,) * 6
-    """Trust-region weights on (Δx_d, Δy_d, Δw_d) around 0 and on k around the last stiffness."""
+    """Trust-region weights on (Δx_d, Δy_d, Δw_d) around 0 and on k around the last stiffness (per planar
+    action entry, expanded by TaskConfig.per_action, or one per action entry)."""
     energy_weight: float = 0.0
     """Weight of the predicted largest possible potential energy (eq. 6) in the cost."""
     initial_action: tuple[float, ...] | None = None
@@ -101,7 +103,7 @@ def guide_model(task: TaskConfig, settings: PlannerSettings = EXPLORATION, eta_m
             return SpringPrior(task, eta=eta, n=n)
         return OnlineEtaPrior(task, eta=eta, n=n, optimistic=online["eta_optimistic"])
     if model == "fit":
-        return LinearGaussianFit(n=n)
+        return LinearGaussianFit(n=n, task=task)
     if model == "niw":
         return NIWLocalModel(task, n=n, eta=eta, **online)
     return WeightedAverageModel(task, n=n, eta=eta, weight=0.5, **online)
@@ -111,10 +113,11 @@ def guide_planner(task: TaskConfig, settings: PlannerSettings = EXPLORATION, mod
                   eta_mode: str = "constant") -> MPCPolicy:
     """π^MPC of ``settings`` on ``model`` (a LocalModel; default: :func:`guide_model`'s KLMF)."""
     model = guide_model(task, settings, eta_mode) if model is None else model
-    floor = np.asarray(settings.stiffness_floor, dtype=float)
-    low = np.concatenate([-np.ones(3), 2.0 * floor - 1.0])
-    cost = TaskCost(task, action_weights=settings.action_weights, energy_weight=settings.energy_weight)
-    initial = None if settings.initial_action is None else np.array(settings.initial_action)
+    # the settings are per planar DOF (x, y, w) or per DOF of the task: expanded by DOF kind (TaskConfig.per_dof)
+    floor = task.per_dof(settings.stiffness_floor)
+    low = np.concatenate([-np.ones(task.n_dof), 2.0 * floor - 1.0])
+    cost = TaskCost(task, action_weights=task.per_action(settings.action_weights), energy_weight=settings.energy_weight)
+    initial = None if settings.initial_action is None else task.per_action(settings.initial_action)
     prior = SpringPrior(task, eta=np.asarray(settings.eta, dtype=float)) if settings.prior_until_ready else None
     return MPCPolicy(model, task, horizon=settings.horizon, prior=prior, cost=cost, initial_action=initial,
                      action_low=low)

@@ -1,11 +1,10 @@
 """The compliant robot in 3D: a 6-DOF Cartesian stiffness controller on the MuJoCo peg (model3d).
 
-Same law and settling as the planar ``StiffnessRobot`` (robot.py): the spring exerts f = K (x_d − x)
-per DOF through filtered affine actuators, joint damping 2ζ√(K·m) + c_min, adaptive quasi-static
-settling with the refinement, rescue and retry of PhysicsConfig. The settle loop is written here once
-more, for any number of DOFs (``StiffnessRobotN``), because the planar one hard-codes three DOFs and
-must not change behaviour (issue 21 item 1 unifies them); tests/test_model3d.py checks that
-``StiffnessRobotN`` on the planar model reproduces ``StiffnessRobot`` step for step.
+Same law and settling as the planar ``StiffnessRobot`` (robot.py): both are the DOF-generic
+``StiffnessRobotN`` (sim/stiffness.py) — the spring exerts f = K (x_d − x) per DOF through filtered
+affine actuators, joint damping 2ζ√(K·m) + c_min, adaptive quasi-static settling with the refinement,
+rescue and retry of PhysicsConfig; tests/test_model3d.py checks that ``StiffnessRobotN`` on the planar
+model reproduces ``StiffnessRobot`` step for step.
 
 Pose and wrench are in joint coordinates, DOF order ``model3d.DOFS`` = (x, y, z, r_x, r_y, r_z): the
 compliance centre's position and the intrinsic X-Y-Z hinge angles; the wrench's rotational part is the
@@ -22,7 +21,7 @@ import numpy as np
 
 from vcskill.sim.model import PhysicsConfig
 from vcskill.sim.model3d import _BAND_HALF, _PEG_BOTTOM, Cell3D, build_model3d
-from vcskill.sim.robot import SettleResult
+from vcskill.sim.stiffness import StiffnessRobotN
 from vcskill.task import TaskConfig
 
 _STATE = mujoco.mjtState.mjSTATE_INTEGRATION
@@ -54,145 +53,6 @@ def hinge_axes(angles) -> np.ndarray:
     Rx = rotation_matrix([a, 0.0, 0.0])
     Rxy = rotation_matrix([a, b, 0.0])
     return np.column_stack([[1.0, 0.0, 0.0], Rx[:, 1], Rxy[:, 2]])
-
-
-# --- the DOF-generic controller ---------------------------------------------------------------------
-class StiffnessRobotN:
-    """A MuJoCo model whose first ``n`` joints (1-DOF each, qpos = qvel) carry one filtered affine spring
-    actuator each (actuator i on joint i), with the stiffness controller and quasi-static settling of
-    the planar StiffnessRobot. ``n_linear``: how many of them are slides (the divergence check)."""
-
-    def __init__(self, model: mujoco.MjModel, physics: PhysicsConfig, mass: np.ndarray, min_damping: np.ndarray,
-                 speed_tol: np.ndarray, n_linear: int):
-        self.physics = physics
-        self.model = model
-        self.data = mujoco.MjData(model)
-        self.n = len(mass)
-        if model.nu < self.n or model.nq < self.n:
-            raise ValueError(f"model has {model.nq} qpos / {model.nu} actuators, need {self.n}")
-        self._mass = np.asarray(mass, dtype=float)
-        self._min_damping = np.asarray(min_damping, dtype=float)
-        self._speed_tol = np.asarray(speed_tol, dtype=float)
-        self._n_linear = n_linear
-        self.reference = np.zeros(self.n)
-        self.stiffness = np.zeros(self.n)
-        self._step_start = np.empty(mujoco.mj_stateSize(model, _STATE))
-
-    @property
-    def pose(self) -> np.ndarray:
-        return self.data.qpos[: self.n].copy()
-
-    def place(self, pose: np.ndarray, stiffness: np.ndarray) -> None:
-        """Put the peg at rest at ``pose`` with the reference on it (zero force)."""
-        mujoco.mj_resetData(self.model, self.data)
-        self.data.qpos[: self.n] = pose
-        self._set_stiffness(np.asarray(stiffness, dtype=float))
-        self.set_reference(pose)
-
-    def set_reference(self, reference: np.ndarray) -> None:
-        """Move x_d to ``reference`` without simulating (the peg stays; the spring now pulls)."""
-        self.reference = np.array(reference, dtype=float)
-        self.data.ctrl[: self.n] = self.reference
-        self.data.act[: self.n] = self.reference
-        mujoco.mj_forward(self.model, self.data)
-
-    def hold(self) -> None:
-        """x_d ← x: the reference jumps to the pose; the force drops to 0."""
-        self.set_reference(self.pose)
-
-    def _set_stiffness(self, stiffness: np.ndarray) -> None:
-        if stiffness.shape != (self.n,):
-            raise ValueError(f"stiffness must have shape ({self.n},), got {stiffness.shape}")
-        self.stiffness = stiffness.copy()
-        self.model.actuator_gainprm[: self.n, 0] = stiffness
-        self.model.actuator_biasprm[: self.n, 1] = -stiffness
-        zeta = self.physics.damping_ratio
-        self.model.dof_damping[: self.n] = 2.0 * zeta * np.sqrt(stiffness * self._mass) + self._min_damping
-
-    def _chunk(self, nstep: int) -> None:
-        """Simulate ``nstep`` substeps (a chunk of the settle loop); subclasses may switch collision sets."""
-        mujoco.mj_step(self.model, self.data, nstep=nstep)
-
-    def sensed_wrench(self) -> np.ndarray:
-        """f = K (x_d − x) in joint coordinates."""
-        return self.stiffness * (self.reference - self.pose)
-
-    def contact_wrench(self) -> np.ndarray:
-        """Summed contact (constraint) wrench on the peg in joint coordinates."""
-        return self.data.qfrc_constraint[: self.n].copy()
-
-    def _residual(self) -> float:
-        return float(np.max(np.abs(self.data.qfrc_actuator[: self.n] + self.contact_wrench())))
-
-    def penetration(self) -> float:
-        if self.data.ncon == 0:
-            return 0.0
-        con = self.data.contact
-        # a contact acts below dist = includemargin (the margin of an inflated geom, 0 otherwise)
-        return float(max(0.0, (con.includemargin[: self.data.ncon] - con.dist[: self.data.ncon]).max()))
-
-    def step(self, reference: np.ndarray, stiffness: np.ndarray) -> SettleResult:
-        """Move the reference to ``reference`` with ``stiffness`` and settle quasi-statically."""
-        p = self.physics
-        reference = np.asarray(reference, dtype=float)
-        if reference.shape != (self.n,):
-            raise ValueError(f"reference must have shape ({self.n},), got {reference.shape}")
-        self._set_stiffness(np.asarray(stiffness, dtype=float))
-        self.reference = reference.copy()
-        self.data.ctrl[: self.n] = self.reference
-        retry = p.settle_retry_factor > 1
-        if retry:
-            mujoco.mj_getState(self.model, self.data, self._step_start, _STATE)
-        result = self._settle(p.timestep)
-        if retry and result.failed(p.settle_residual_tol):
-            mujoco.mj_setState(self.model, self.data, self._step_start, _STATE)
-            first_substeps = result.substeps
-            result = self._settle(p.timestep / p.settle_retry_factor, retry=True)
-            result.substeps += first_substeps
-            result.retried = True
-        return result
-
-    def _settle(self, timestep: float, retry: bool = False) -> SettleResult:
-        """The planar robot's schedule (robot.StiffnessRobot._settle), for n DOFs."""
-        p, n = self.physics, self.n
-        peak = np.abs(self.sensed_wrench())
-        substeps, settled, diverged = 0, False, False
-        if retry:
-            budget, cost = round((p.settle_max_substeps * p.timestep
-                                  + p.settle_rescue_substeps * p.timestep / p.settle_refine_factor) / timestep), 1
-        else:
-            budget, cost = p.settle_max_substeps * p.settle_refine_factor, p.settle_refine_factor
-        limit, spent = budget, 0
-        self.model.opt.timestep = timestep
-        try:
-            while spent < limit:
-                if not retry and cost > 1 and substeps >= p.settle_refine_after:
-                    self.model.opt.timestep, cost = p.timestep / p.settle_refine_factor, 1
-                self._chunk(p.settle_chunk)
-                substeps += p.settle_chunk
-                spent += cost * p.settle_chunk
-                qpos, qvel = self.data.qpos[:n], self.data.qvel[:n]
-                if (not (np.all(np.isfinite(qpos)) and np.all(np.isfinite(qvel)))
-                        or np.any(np.abs(qpos[: self._n_linear]) > 1.0)):
-                    diverged = True
-                    break
-                peak = np.maximum(peak, np.abs(self.stiffness * (self.data.act[:n] - qpos)))
-                if substeps >= p.settle_min_substeps and np.all(np.abs(qvel) < self._speed_tol):
-                    if np.all(np.abs(self.data.act[:n] - self.reference) < 1e-3 * self._speed_tol):
-                        settled = True
-                        break
-                if not retry and spent >= limit == budget and self._residual() > p.settle_residual_tol:
-                    limit = budget + p.settle_rescue_substeps
-        finally:
-            self.model.opt.timestep = p.timestep
-        wrench = self.sensed_wrench()
-        if diverged:
-            return SettleResult(pose=np.nan_to_num(self.pose), wrench=np.zeros(n), peak_wrench=peak, settled=False,
-                                diverged=True, substeps=substeps, residual=np.inf, penetration=0.0,
-                                contact_wrench=np.zeros(n))
-        return SettleResult(pose=self.pose, wrench=wrench, peak_wrench=np.maximum(peak, np.abs(wrench)),
-                            settled=settled, diverged=False, substeps=substeps, residual=self._residual(),
-                            penetration=self.penetration(), contact_wrench=self.contact_wrench())
 
 
 class StiffnessRobot3D(StiffnessRobotN):
@@ -288,6 +148,12 @@ class StiffnessRobot3D(StiffnessRobotN):
         """Shift the hole laterally by (x, z): the robot's unobserved position error."""
         self.model.body_pos[self._hole_body, [0, 2]] = np.asarray(offset, dtype=float)
         mujoco.mj_forward(self.model, self.data)
+
+    def to_hole_frame(self, point) -> tuple[np.ndarray, float]:
+        """A world point (3,) in the hole's frame: (lateral (x, z) from the hole's axis (2,), height above the
+        mouth) [m] (the 3D hole is not rotated: TaskConfig.hole_axis_deg is planar only)."""
+        offset = self.hole_offset
+        return np.array([float(point[0]) - offset[0], float(point[2]) - offset[1]]), float(point[1])
 
     def pose_for_tip(self, tip, angles) -> np.ndarray:
         """The joint pose (6,) that puts the tip at ``tip`` (3,) with hinge angles ``angles`` (3,): the
