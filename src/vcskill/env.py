@@ -258,9 +258,11 @@ class PegInHoleEnv(gym.Env):
         offset = [option("offset_mm", -r, r), option("offset_z_mm", -r, r)]
         yaw_deg = option("yaw_deg", -t.yaw_range_deg, t.yaw_range_deg) if t.shape == "square" else 0.0
         if abs(angle_deg) >= t.workspace_angle_deg or abs(yaw_deg) >= t.workspace_angle_deg:
-            raise ValueError(f"angle_deg and yaw_deg must be inside ±{t.workspace_angle_deg}°, got {angle_deg}, {yaw_deg}")
+            raise ValueError(f"angle_deg and yaw_deg must be inside ±{t.workspace_angle_deg}°, "
+                             f"got {angle_deg}, {yaw_deg}")
         if math.hypot(*offset) >= t.workspace_lateral_mm:
-            raise ValueError(f"the offset (offset_mm, offset_z_mm) must be inside {t.workspace_lateral_mm} mm, got {offset}")
+            raise ValueError(f"the offset (offset_mm, offset_z_mm) must be inside {t.workspace_lateral_mm} mm, "
+                             f"got {offset}")
         if t.shape == "round" and options.get("yaw_deg", 0.0) != 0.0:
             raise ValueError("yaw_deg: the round peg has no yaw error (its cell is symmetric about the axis)")
         self._draw_cell(offset)

@@ -1,8 +1,8 @@
-"""Environment construction in one place: ``make_env`` (simulator or robot) and the Gymnasium id.
+"""Environment construction in one place: ``make_env`` (simulator or robot) and the Gymnasium ids.
 
 ``robot="tcp://host:port"`` drives a robot behind the socket bridge (docs/protocol.md) with the
-same spaces; otherwise the embedded MuJoCo simulator. The id ``vcskill/PegInHole2D-v0`` (registered
-by ``import vcskill``) and the training loop build their env here, so neither ``env.py`` nor the
+same spaces; otherwise the embedded MuJoCo simulator. The ids of :data:`ENV_IDS` (registered by
+``import vcskill``) and the training loop build their env here, so neither ``env.py`` nor the
 bridge needs to know the other.
 """
 
@@ -12,11 +12,31 @@ import gymnasium as gym
 
 from vcskill.bridge.client import RemotePegInHoleEnv
 from vcskill.env import PegInHoleEnv
+from vcskill.task import TaskConfig
+
+ENV_IDS: dict[str, dict] = {
+    "vcskill/PegInHole2D-v0": {},
+    "vcskill/PegInHole3D-v0": {"dofs": "spatial", "shape": "square"},
+    "vcskill/RoundPegInHole3D-v0": {"dofs": "spatial", "shape": "round"},
+}
+"""The registered envs and the TaskConfig fields each sets: the paper's planar task; the 3D square peg
+23.00 in a 23.04 mm square hole and the round peg ⌀ 23.00 in ⌀ 23.04 mm, six DOFs (issue 21; docs/task.md)."""
 
 
-def make_env(robot: str | None = None, **kwargs) -> gym.Env:
-    """Entry point of ``vcskill/PegInHole2D-v0``; ``robot="tcp://host:port"`` drives a remote robot."""
+def env_task(env_id: str, task: TaskConfig | None = None) -> TaskConfig:
+    """The task of a registered env id: ``task`` (default TaskConfig()) with the id's fields (ENV_IDS);
+    ValueError for an id that is not vcskill's."""
+    if env_id not in ENV_IDS:
+        raise ValueError(f"unknown env {env_id!r}; vcskill registers {', '.join(ENV_IDS)}")
+    task = task or TaskConfig()
+    return task.replace(**ENV_IDS[env_id]) if ENV_IDS[env_id] else task
+
+
+def make_env(robot: str | None = None, *, env_id: str | None = None, **kwargs) -> gym.Env:
+    """Entry point of the vcskill ids (``env_id`` sets the task's DOFs and shape, ENV_IDS);
+    ``robot="tcp://host:port"`` drives a remote robot."""
+    if env_id is not None:
+        kwargs["task"] = env_task(env_id, kwargs.get("task"))
     if robot:
         return RemotePegInHoleEnv(robot, **kwargs)
     return PegInHoleEnv(**kwargs)
-

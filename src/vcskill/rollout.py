@@ -19,6 +19,8 @@ from dataclasses import dataclass
 from enum import StrEnum
 from typing import Protocol
 
+import math
+
 import numpy as np
 
 from vcskill.task import TaskConfig, denormalize_action
@@ -77,17 +79,47 @@ class PolicyController:
 
 @dataclass(frozen=True)
 class Start:
-    """A fresh start: initial tilt e_w and hidden lateral hole offset."""
+    """A fresh start: initial tilt e_w and hidden lateral hole offset; for a spatial task also the tilt's
+    direction, the hole's z offset and the square peg's yaw (PegInHoleEnv reset options; None: planar)."""
 
     angle_deg: float
     offset_mm: float
+    direction_deg: float | None = None
+    offset_z_mm: float | None = None
+    yaw_deg: float | None = None
 
     def options(self) -> dict:
-        return {"angle_deg": float(self.angle_deg), "offset_mm": float(self.offset_mm)}
+        options = {"angle_deg": float(self.angle_deg), "offset_mm": float(self.offset_mm)}
+        for name in ("direction_deg", "offset_z_mm", "yaw_deg"):
+            if getattr(self, name) is not None:
+                options[name] = float(getattr(self, name))
+        return options
 
     def mirrored(self) -> Start:
-        """The same start seen in the mirror x → −x, w → −w."""
-        return Start(-self.angle_deg, -self.offset_mm)
+        """The same start seen in the mirror x → −x (w → −w; spatial: tilt θ at φ becomes −θ at −φ, the yaw
+        flips, the z offset stays)."""
+        if self.direction_deg is None:
+            return Start(-self.angle_deg, -self.offset_mm)
+        return Start(-self.angle_deg, -self.offset_mm, -self.direction_deg, self.offset_z_mm,
+                     None if self.yaw_deg is None else -self.yaw_deg)
+
+
+def transform_start(options: dict, element: str) -> dict:
+    """The spatial reset ``options`` (angle_deg, direction_deg, offset_mm, offset_z_mm, yaw_deg; all given)
+    seen through the D4 element named ``element`` (vcskill.agents.symmetry.D4_MATRICES): with Q the element's
+    map of (x, z), the offset becomes Q o, the tilt direction Q e (θ kept: conjugating R_a(θ) by an
+    improper G gives R_{Ga}(−θ) with Ga = −(Ge × ŷ), the same tilt about Ge × ŷ), the yaw det(Q) ψ."""
+    from vcskill.agents.symmetry import D4_MATRICES
+
+    Q = np.array(D4_MATRICES[element], dtype=float)
+    phi = math.radians(options["direction_deg"])
+    e = Q @ np.array([math.cos(phi), math.sin(phi)])
+    offset = Q @ np.array([options["offset_mm"], options["offset_z_mm"]])
+    out = dict(options, direction_deg=math.degrees(math.atan2(e[1], e[0])), offset_mm=float(offset[0]),
+               offset_z_mm=float(offset[1]))
+    if "yaw_deg" in options:
+        out["yaw_deg"] = float(round(np.linalg.det(Q))) * options["yaw_deg"]
+    return out
 
 
 @dataclass(frozen=True)
@@ -194,11 +226,31 @@ def evaluation_starts(task: TaskConfig, count: int) -> list[Start]:
     correlated.
     """
     a, r = task.train_angle_range_deg, task.hole_offset_range_mm
+    if task.dofs == "spatial":
+        return _spatial_evaluation_starts(task, count)
     if count == 1:
         return [Start(0.0, 0.0)]
     angles = np.linspace(-a, a, count)
     offsets = np.linspace(-r, r, count)[np.random.default_rng(20190101).permutation(count)]
     return [Start(float(x), float(y)) for x, y in zip(angles, offsets, strict=True)]
+
+
+def _spatial_evaluation_starts(task: TaskConfig, count: int) -> list[Start]:
+    """The spatial evaluation starts: signed tilts evenly spaced on [−a, a], tilt directions evenly spaced on
+    [0°, 180°) (with the sign: every direction), both offsets and the square peg's yaw evenly spaced on their
+    ranges, each paired in its own fixed shuffled order."""
+    a, r, y = task.train_angle_range_deg, task.hole_offset_range_mm, task.yaw_range_deg
+    square = task.shape == "square"
+    if count == 1:
+        return [Start(0.0, 0.0, 0.0, 0.0, 0.0 if square else None)]
+    rng = np.random.default_rng(20190101)
+    angles = np.linspace(-a, a, count)
+    offsets = np.linspace(-r, r, count)[rng.permutation(count)]
+    directions = np.linspace(0.0, 180.0, count, endpoint=False)[rng.permutation(count)]
+    offsets_z = np.linspace(-r, r, count)[rng.permutation(count)]
+    yaws = np.linspace(-y, y, count)[rng.permutation(count)]
+    return [Start(float(angles[i]), float(offsets[i]), float(directions[i]), float(offsets_z[i]),
+                  float(yaws[i]) if square else None) for i in range(count)]
 
 
 def table2_starts(task: TaskConfig, angles: Sequence[float], trials: int, seed: int) -> list[Start]:
@@ -210,8 +262,18 @@ def table2_starts(task: TaskConfig, angles: Sequence[float], trials: int, seed: 
         raise ValueError(f"angles: give tilt magnitudes ≥ 0 (both signs are tested), got {list(angles)}")
     rng = np.random.default_rng(seed)
     starts = []
+    r = task.hole_offset_range_mm
     for angle in angles:
-        for offset in rng.uniform(-task.hole_offset_range_mm, task.hole_offset_range_mm, size=trials):
+        if task.dofs == "spatial":  # a random tilt direction, both offsets and (square) the yaw per trial
+            for offset, direction, offset_z, yaw in zip(
+                    rng.uniform(-r, r, size=trials), rng.uniform(0.0, 180.0, size=trials),
+                    rng.uniform(-r, r, size=trials), rng.uniform(-task.yaw_range_deg, task.yaw_range_deg, trials),
+                    strict=True):
+                start = Start(float(angle), float(offset), float(direction), float(offset_z),
+                              float(yaw) if task.shape == "square" else None)
+                starts += [start, start.mirrored()]
+            continue
+        for offset in rng.uniform(-r, r, size=trials):
             start = Start(float(angle), float(offset))
             starts += [start, start.mirrored()]
     return starts

@@ -116,6 +116,8 @@ def make_algorithm(config: TrainConfig, observation_space, action_space, logger:
         from vcskill.agents.symmetry import SymmetricTD3Policy
 
         policy = SymmetricTD3Policy
+        if config.task.dofs != "planar":  # the spatial task's group, D4 (the planar policy is built as before)
+            kwargs["policy_kwargs"]["dofs"] = config.task.dofs
     model = cls(policy, None, _init_setup_model=False, **kwargs)
     if config.algorithm != "sac":
         model.bc_weight = float(config.cloning.weight)  # the demo buffer is attached by the training loop

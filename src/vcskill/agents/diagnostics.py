@@ -24,7 +24,6 @@ import numpy as np
 import torch as th
 
 from vcskill.files import atomic_write_text
-from vcskill.task import ACTION_NAMES
 
 DIAGNOSTICS_FILE = "diagnostics.csv"
 SATURATION = 0.95
@@ -71,8 +70,9 @@ def learner_diagnostics(trainer, first_obs: np.ndarray, discounted_returns) -> d
         left -= kept
     row = {"episode": record.episode, "total_steps": record.total_steps, "eval_success": record.eval_success,
            "q_start": float(np.mean(q_at(model, first_obs))), "mc_return": float(np.mean(discounted_returns))}
-    saturation = actor_saturation(model, recent_states(buffer)) if buffer.size() else np.full(6, np.nan)
-    row |= {f"saturated_{name}": float(v) for name, v in zip(ACTION_NAMES, saturation, strict=True)}
+    names = trainer.config.task.action_names
+    saturation = actor_saturation(model, recent_states(buffer)) if buffer.size() else np.full(len(names), np.nan)
+    row |= {f"saturated_{name}": float(v) for name, v in zip(names, saturation, strict=True)}
     row |= {"replay_size": buffer.size(), "replay_mpc": replay_mpc}
     demos = trainer.demos
     row |= {f"demos_{source}": demos.count(source) if demos else 0 for source in ("mpc", "self", "guide")}

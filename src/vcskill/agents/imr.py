@@ -25,17 +25,17 @@ from vcskill.task import TaskConfig, denormalize_action, denormalize_obs
 
 
 def synthetic_reward(next_obs: np.ndarray, action: np.ndarray, task: TaskConfig) -> tuple[float, bool]:
-    """(r, terminal) of eqs. (10, 11) for a normalized predicted state s' (13,) and action a (6,).
+    """(r, terminal) of eqs. (10, 11) for a normalized predicted state s' (4n+1,) and action a (2n,).
 
     Δy_{t+1} and f_{t+1} come from s', k_t from a. Success: ξ' > 0.98 without overload; overload:
     any |f'_i| > f^Lmt_i. Leaving the workspace is not predictable from s (no position in it).
     """
     s_next = denormalize_obs(next_obs, task)
     physical = denormalize_action(action, task)
-    force = s_next[3:6]
+    force = s_next[task.obs_slices["f"]]
     overload = bool(is_overload(force, task).any())
-    success = bool(s_next[12] > task.success_depth_fraction) and not overload
-    terms = reward_terms(float(s_next[10]), force, physical[3:], task)  # eq. (10)
+    success = bool(s_next[task.xi_index] > task.success_depth_fraction) and not overload
+    terms = reward_terms(float(s_next[task.dy_index]), force, physical[task.n_dof:], task)  # eq. (10)
     reward = sum(terms.values()) + terminal_reward(success, overload, False)  # eq. (11)
     return float(reward), success or overload
 

@@ -85,6 +85,11 @@ def write_csv(path: str | Path, records: list[EpisodeRecord]) -> None:
     atomic_write_text(path, records_to_csv(records))
 
 
+_VECTOR_NAMES = {3: ("x", "y", "w"), 6: ("x", "y", "z", "rx", "ry", "rz"), 2: ("x", "z")}
+"""Column suffixes of a vector in cells.csv by its length: a planar or spatial per-DOF vector, a spatial
+hole offset (x, z)."""
+
+
 def cells_to_csv(records: list[EpisodeRecord]) -> str:
     """cells.csv: one row per episode with the start and the cell it met; vectors one column per DOF."""
     rows = []
@@ -92,7 +97,7 @@ def cells_to_csv(records: list[EpisodeRecord]) -> str:
         row = {"episode": record.episode, "start": record.start}
         for key, value in (record.cell or {}).items():
             if isinstance(value, (list, tuple)):
-                row.update({f"{key}_{dof}": v for dof, v in zip("xyw", value, strict=True)})
+                row.update({f"{key}_{dof}": v for dof, v in zip(_VECTOR_NAMES[len(value)], value, strict=True)})
             else:
                 row[key] = value
         rows.append(row)

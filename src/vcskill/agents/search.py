@@ -114,6 +114,8 @@ class SearchGuide:
                              "press must count as pressed")
         if not (isinstance(level_steps, int) and level_steps >= 0):
             raise ValueError(f"level_steps: must be an integer ≥ 0, got {level_steps!r}")
+        if task.dofs != "planar":
+            raise ValueError("the search guide is planar (it sweeps along x): TaskConfig.dofs must be 'planar'")
         stiffness = np.asarray(stiffness, dtype=float)
         limit = task.stiffness_limit
         if stiffness.shape != (3,) or not (np.all(stiffness[:2] > 0) and stiffness[2] >= 0

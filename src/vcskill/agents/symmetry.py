@@ -1,4 +1,5 @@
-"""Mirror symmetry of the peg-in-hole task and a mirror-symmetric (equivariant) actor.
+"""Symmetry of the peg-in-hole task and a symmetric (equivariant) actor: the planar mirror and, for the
+spatial task, the square's group D4.
 
 The task is symmetric under the reflection x → −x (lateral position) with w → −w (tilt): a
 mirrored start (−angle, −offset) driven by mirrored actions gives the mirrored trajectory
@@ -10,6 +11,25 @@ apply to normalized vectors.
 
 :class:`SymmetricActor` is SB3's TD3/DDPG ``Actor`` whose output is the mean of μ(s) and the
 mirror of μ(mirror(s)): exactly equivariant, π(M s) = M π(s), for any weights.
+
+**The spatial task (issue 21).** The 3D cells (sim/model3d.py: y vertical, x and z lateral) are invariant
+under the 8 elements of D4 acting on the lateral plane (x, z) — the square hole's symmetry group, and a
+subgroup of the round hole's (its ring of 32 walls has a wall's middle facing +x, so D32 ⊃ D4; the round
+peg is axisymmetric). Each element is a signed 2 × 2 permutation Q of (x, z), embedded as G = diag-free
+3 × 3 signed permutation with y fixed. It acts on the state (8) block by block (e, f, Δf, Δx): the
+translational part (x, y, z) by G, the rotational part (r_x, r_y, r_z) as a pseudovector, det(G) G; ξ is
+invariant; on the action [Δx_d, k], Δx_d like the pose and k by the permutation |G| (a stiffness has no
+sign). :func:`symmetry_group` returns the elements as index-and-sign maps on the vectors.
+
+*What is exact.* The group acts exactly on the observation and action vectors as defined, and
+:class:`GroupSymmetricActor` (the mean of g⁻¹ μ(g s) over the group) is exactly equivariant on them,
+π(g s) = g π(s), for any weights (tests/test_symmetry3d.py). The simulator respects the action exactly
+for the four elements that keep the axes (the mirrors x → −x, z → −z and the half turn): they map the
+intrinsic X-Y-Z hinge angles to hinge angles, R_x(a)R_y(b)R_z(c) → R_x(±a)R_y(−b)R_z(∓c) (docs/cells3d.md).
+The four that swap x and z (the quarter turns and the diagonal mirrors) swap the order of the x and z
+hinges, so on the hinge angles (and the hinge torques) they hold to first order in the angles; we keep
+them in the actor's group because the quarter turns are symmetries of the physical cell, and the
+deviation is second order (measured in docs/cells3d.md, "Symmetry").
 """
 
 from __future__ import annotations
@@ -18,7 +38,9 @@ import numpy as np
 import torch as th
 from stable_baselines3.td3.policies import Actor, TD3Policy
 
-from vcskill.task import EXTRA_OBS, OBS_DIM
+from dataclasses import dataclass
+
+from vcskill.task import EXTRA_OBS, OBS_DIM, TaskConfig
 
 OBS_FLIP = (0, 2, 3, 5, 6, 8, 9, 11)
 """Observation entries that change sign under the mirror (x and w of e, f, Δf, Δx)."""
@@ -59,12 +81,145 @@ class SymmetricActor(Actor):
         return 0.5 * (direct + mirror_action(mirrored))
 
 
+@dataclass(frozen=True)
+class GroupElement:
+    """One symmetry g as index-and-sign maps: (g v)[i] = sign[i] · v[index[i]] on the observation and on the
+    action; ``inv_*`` the maps of g⁻¹ on the action."""
+
+    name: str
+    obs_index: np.ndarray
+    obs_sign: np.ndarray
+    act_index: np.ndarray
+    act_sign: np.ndarray
+    inv_act_index: np.ndarray
+    inv_act_sign: np.ndarray
+
+    @staticmethod
+    def _apply(v, index, sign):
+        if isinstance(v, th.Tensor):
+            return v[..., th.as_tensor(index)] * th.as_tensor(sign, dtype=v.dtype, device=v.device)
+        return np.asarray(v)[..., index] * sign
+
+    def obs(self, v):
+        """g s for observation(s) (..., 4n + 1); numpy or torch."""
+        return self._apply(v, self.obs_index, self.obs_sign)
+
+    def action(self, v):
+        """g a for action(s) (..., 2n); numpy or torch."""
+        return self._apply(v, self.act_index, self.act_sign)
+
+    def inverse_action(self, v):
+        """g⁻¹ a for action(s) (..., 2n); numpy or torch."""
+        return self._apply(v, self.inv_act_index, self.inv_act_sign)
+
+
+def _signed_permutation(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(index, sign) with (M v)[i] = sign[i] v[index[i]] for a signed permutation matrix M."""
+    index = np.abs(M).argmax(axis=1)
+    return index, M[np.arange(len(M)), index].astype(np.float32)
+
+
+def _element(name: str, Q: np.ndarray) -> GroupElement:
+    """The D4 element of the signed 2 × 2 permutation ``Q`` of (x, z) on the spatial state (25) and action (12)."""
+    G = np.eye(3)
+    G[np.ix_([0, 2], [0, 2])] = Q
+    det = round(np.linalg.det(G))
+    pose = np.zeros((6, 6))
+    pose[:3, :3], pose[3:, 3:] = G, det * G  # a position, and a rotation vector (pseudovector)
+    obs = np.zeros((25, 25))
+    for block in range(4):  # e, f, Δf, Δx: the pose's map (forces as positions, moments as rotations)
+        obs[6 * block: 6 * block + 6, 6 * block: 6 * block + 6] = pose
+    obs[24, 24] = 1.0  # ξ
+    act = np.zeros((12, 12))
+    act[:6, :6], act[6:, 6:] = pose, np.abs(pose)  # Δx_d like the pose; k permuted, never signed
+    obs_index, obs_sign = _signed_permutation(obs)
+    act_index, act_sign = _signed_permutation(act)
+    inv_index, inv_sign = _signed_permutation(act.T)  # a signed permutation's inverse is its transpose
+    return GroupElement(name, obs_index, obs_sign, act_index, act_sign, inv_index, inv_sign)
+
+
+D4_MATRICES = {
+    "identity": ((1, 0), (0, 1)),
+    "quarter turn": ((0, -1), (1, 0)),
+    "half turn": ((-1, 0), (0, -1)),
+    "three-quarter turn": ((0, 1), (-1, 0)),
+    "mirror x": ((-1, 0), (0, 1)),
+    "mirror z": ((1, 0), (0, -1)),
+    "mirror diagonal": ((0, 1), (1, 0)),
+    "mirror antidiagonal": ((0, -1), (-1, 0)),
+}
+"""The 8 elements of D4 as signed permutations Q of the lateral coordinates (x, z): (x, z) → Q (x, z)."""
+EXACT_ELEMENTS = ("identity", "half turn", "mirror x", "mirror z")
+"""The elements the simulator respects exactly (they keep the hinge axes; the module docstring)."""
+
+
+def symmetry_group(task: TaskConfig) -> list[GroupElement]:
+    """The task's symmetry group, identity first: planar, the identity and the mirror x → −x, w → −w (on the
+    13-vector and its appended entries); spatial, the 8 elements of D4 (the module docstring)."""
+    if task.dofs == "planar":
+        dim = task.obs_dim
+        ident_obs, ident_act = np.arange(dim), np.arange(6)
+        ones = np.ones(dim, dtype=np.float32)
+        act_ones = np.ones(6, dtype=np.float32)
+        return [GroupElement("identity", ident_obs, ones, ident_act, act_ones, ident_act, act_ones),
+                GroupElement("mirror x", ident_obs, OBS_SIGN[:dim].copy(), ident_act, ACT_SIGN, ident_act, ACT_SIGN)]
+    return [_element(name, np.array(Q, dtype=float)) for name, Q in D4_MATRICES.items()]
+
+
+class GroupSymmetricActor(Actor):
+    """TD3/DDPG actor made equivariant under a finite group G (identity first): (1/|G|) Σ_g g⁻¹ μ(g s).
+    ``group``: the elements (:func:`symmetry_group`); π(h s) = h π(s) for every h in G and any weights."""
+
+    def __init__(self, *args, group: list[GroupElement], **kwargs):
+        super().__init__(*args, **kwargs)
+        self.group = group
+
+    def forward(self, obs: th.Tensor) -> th.Tensor:
+        out = super().forward(obs)
+        for g in self.group[1:]:
+            out = out + g.inverse_action(super().forward(g.obs(obs)))
+        return out * (1.0 / len(self.group))
+
+
 class SymmetricTD3Policy(TD3Policy):
-    """SB3's TD3Policy (also DDPG's) with :class:`SymmetricActor` as actor and actor target."""
+    """SB3's TD3Policy (also DDPG's) with :class:`SymmetricActor` as actor and actor target; with
+    ``dofs="spatial"`` (a policy kwarg, saved with the policy) :class:`GroupSymmetricActor` on D4."""
+
+    def __init__(self, *args, dofs: str = "planar", **kwargs):
+        self.dofs = dofs
+        super().__init__(*args, **kwargs)
+
+    def _get_constructor_parameters(self) -> dict:
+        return super()._get_constructor_parameters() | {"dofs": self.dofs}
 
     def make_actor(self, features_extractor=None) -> Actor:
         actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
-        return SymmetricActor(**actor_kwargs).to(self.device)
+        if self.dofs == "planar":
+            return SymmetricActor(**actor_kwargs).to(self.device)
+        return GroupSymmetricActor(**actor_kwargs, group=symmetry_group(TaskConfig(dofs=self.dofs))).to(self.device)
+
+
+def symmetry_error(task: TaskConfig, element: GroupElement, start: dict, steps: int = 25, seed: int = 0) -> float:
+    """Max |g obs − obs_g| over a random-action rollout from the spatial ``start`` (reset options) and the
+    rollout from g·start driven by g·actions (0 if g is an exact symmetry of the env); inf if they end apart."""
+    from vcskill.env import PegInHoleEnv
+    from vcskill.rollout import transform_start
+
+    rng = np.random.default_rng(seed)
+    a_env, b_env = PegInHoleEnv(task), PegInHoleEnv(task)
+    a, _ = a_env.reset(seed=seed, options=start)
+    b, _ = b_env.reset(seed=seed, options=transform_start(start, element.name))
+    worst = float(np.max(np.abs(element.obs(a) - b)))
+    for _ in range(steps):
+        action = rng.uniform(-1, 1, task.act_dim).astype(np.float32)
+        a, ra, ta, tra, _ = a_env.step(action)
+        b, rb, tb, trb, _ = b_env.step(element.action(action).astype(np.float32))
+        worst = max(worst, float(np.max(np.abs(element.obs(a) - b))), abs(ra - rb))
+        if ta or tb or tra or trb:
+            if (ta, tra) != (tb, trb):
+                return float("inf")
+            break
+    return worst
 
 
 def mirror_error(task=None, angle_deg: float = 2.0, offset_mm: float = 0.3, steps: int = 25,

@@ -11,6 +11,7 @@ examples:
   vcskill train --config sweep.toml --seed 3 --out runs/ddpg-3
   vcskill train --resume runs/mge-0
   vcskill train --method mge --out runs/dry --task friction=0.6 --task hole_offset_range_mm=1
+  vcskill train --method mge --env vcskill/PegInHole3D-v0 --episodes 30 --out runs/mge3d-0
 """
 
 from __future__ import annotations
@@ -49,6 +50,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--task", action="append", default=[], metavar="FIELD=VALUE",
                         help="train on your cell: set a TaskConfig field (repeatable, TOML value, over --config "
                              "and --preset; docs/task.md lists the fields), e.g. friction=0.6")
+    parser.add_argument("--env", metavar="ID",
+                        help="train on a registered vcskill env (default vcskill/PegInHole2D-v0; "
+                             "vcskill/PegInHole3D-v0 and vcskill/RoundPegInHole3D-v0 are the 3D square and round "
+                             "pegs): sets the task's dofs and shape, under --task")
     parser.add_argument("--no-tensorboard", action="store_true", help="do not write TensorBoard events")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -62,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
         os.environ[TOKEN_ENV_VAR] = args.token  # read by the remote env, kept out of the run's config
     if args.resume:
         given = [f"--{name.replace('_', '-')}" for name in ("method", "seed", "out", "config", "preset", "eval_every",
-                                                             "checkpoint_every", "mge_episodes", "robot")
+                                                             "checkpoint_every", "mge_episodes", "robot", "env")
                  if getattr(args, name) is not None] + (["--no-tensorboard"] if args.no_tensorboard else []) + (
                  ["--task"] if args.task else [])
         if given:
@@ -91,10 +96,16 @@ def _config_from(args):
             (changes.setdefault(group, {}) if group else changes)[name] = getattr(args, dest)
     if args.no_tensorboard:
         changes.setdefault("run", {})["tensorboard"] = False
+    if args.env:
+        from vcskill.registration import ENV_IDS
+
+        if args.env not in ENV_IDS:
+            raise UsageError(f"--env: unknown env {args.env!r}; vcskill registers {', '.join(ENV_IDS)}")
+        changes["task"] = dict(ENV_IDS[args.env])
     if args.task:
         from vcskill.cli.evaluate import parse_task_changes
 
-        changes["task"] = parse_task_changes(args.task)
+        changes["task"] = changes.get("task", {}) | parse_task_changes(args.task)
     if args.config:
         return load_config(args.config, preset=args.preset, changes=changes)
     if "method" not in changes:

@@ -141,8 +141,9 @@ class KalmanLocalModel(PriorAndFit):
         """Every stored residual against the prior's η̂ now in force. Residuals taken against the η̂ of
         their own update would make z = ŝ'_prior + fit wrong at the very points fitted."""
         buffer = self.linear.buffer
+        n = self.state_dim
         for row, x in enumerate(buffer.X):
-            buffer.Y[row] = self._next[row] - self.prior.mean(x[: self.state_dim], x[self.state_dim:])  # s' − ŝ'(13) for (12)
+            buffer.Y[row] = self._next[row] - self.prior.mean(x[:n], x[n:])  # s' − ŝ'(13) for (12)
         self.linear.update_fitted()
 
     def reset(self) -> None:
