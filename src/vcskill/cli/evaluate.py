@@ -128,17 +128,26 @@ def run(args: argparse.Namespace) -> int:
         print("on another cell than the policy's: " + ", ".join(f"{k}={v}" for k, v in changed.items()))
     print(_side_by_side(angles, results))
     rows = [_row(r) for r in results]
-    _print_table(HEADER, rows)
+    header = header_for(task)
+    _print_table(header, rows)
     if args.csv:
         from vcskill.files import atomic_write_text
 
-        atomic_write_text(args.csv, "\n".join(",".join(row) for row in [HEADER, *rows]) + "\n")
+        atomic_write_text(args.csv, "\n".join(",".join(row) for row in [header, *rows]) + "\n")
         print(f"wrote {args.csv}")
     return 0
 
 
 HEADER = ["angle_deg", "trials", "success_rate", "steps_to_insert", "overload_rate", "out_of_workspace_rate",
           "timeout_rate", "sim_error_rate", "peak_fx_N", "peak_fy_N", "peak_mw_Nm"]
+
+
+def header_for(task) -> list[str]:
+    """HEADER with one peak column per DOF of ``task`` (planar: HEADER; spatial: peak_x_N … peak_rz_Nm)."""
+    if task.dofs == "planar":
+        return HEADER
+    units = ["N" if kind < 2 else "Nm" for kind in task.dof_kinds]
+    return HEADER[:8] + [f"peak_{name}_{unit}" for name, unit in zip(task.dof_names, units, strict=True)]
 
 
 def _row(r) -> list[str]:

@@ -9,6 +9,7 @@ examples:
   vcskill render --controller heuristic --angle 6 --frames 3 --out runs/render
   vcskill render --controller spiral --angle 3 --offset 1.5 --out runs/render-spiral
   vcskill render runs/mge-0 --angle -2 --out runs/render-mge
+  vcskill render runs/mge3d-0 --angle 2 --out runs/render-mge3d    (a run trained on a 3D env: a 3D view)
 """
 
 from __future__ import annotations
@@ -75,7 +76,14 @@ def run(args: argparse.Namespace) -> int:
 
     if args.frames < 1:
         raise UsageError("--frames must be at least 1")
-    env = PegInHoleEnv(render_mode="rgb_array")
+    task = None
+    if args.run is not None:  # the run's own task: planar or a 3D cell (TaskConfig.dofs)
+        from vcskill.agents.policy import load_policy
+
+        task = load_policy(args.run).config.task
+    env = PegInHoleEnv(task, render_mode="rgb_array")
+    if task is not None and task.dofs == "spatial" and args.run is None:
+        raise UsageError("the baseline controllers are planar; render a run trained on a 3D env")
     if not abs(args.angle) < env.task.workspace_angle_deg:
         raise UsageError(f"--angle must lie inside ±{env.task.workspace_angle_deg}°, got {args.angle}")
     controller, label = _controller(args, env)
@@ -91,7 +99,10 @@ def run(args: argparse.Namespace) -> int:
             frames.append(env.render())
             return controller.act(obs, info)
 
-    outcome = rollout(env, Filmed(), Start(args.angle, args.offset), seed=args.seed)
+    spatial = env.task.dofs == "spatial"  # a 3D start: the tilt toward +x, the offset along x
+    start = Start(args.angle, args.offset, 0.0, 0.0, 0.0 if env.task.shape == "square" else None) if spatial \
+        else Start(args.angle, args.offset)
+    outcome = rollout(env, Filmed(), start, seed=args.seed)
     frames.append(env.render())
     args.out.mkdir(parents=True, exist_ok=True)
     for i, frame in enumerate(frames):
