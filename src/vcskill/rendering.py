@@ -97,7 +97,8 @@ def peg_points3d(task: TaskConfig, height_mm: float = 8.0, n: int = 40) -> np.nd
         phi = np.linspace(0.0, 2 * math.pi, 4 * n, endpoint=False)
         radius = np.concatenate([np.full(len(ys), R), R - r + r * np.cos(arc), np.linspace(0.0, R - r, 6)])
         height = np.concatenate([ys, r - r * np.sin(arc), np.zeros(6)])
-        return np.array([[q * math.cos(p), h, q * math.sin(p)] for p in phi for q, h in zip(radius, height, strict=True)])
+        return np.array([[q * math.cos(p), h, q * math.sin(p)]
+                         for p in phi for q, h in zip(radius, height, strict=True)])
     a = R - r
     t = np.linspace(-a, a, n)
     points = []

@@ -14,12 +14,11 @@ reported per sign and together (docs/task.md, "Table II starts").
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import Protocol
-
-import math
 
 import numpy as np
 

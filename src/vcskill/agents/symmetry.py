@@ -34,11 +34,11 @@ deviation is second order (measured in docs/cells3d.md, "Symmetry").
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import torch as th
 from stable_baselines3.td3.policies import Actor, TD3Policy
-
-from dataclasses import dataclass
 
 from vcskill.task import EXTRA_OBS, OBS_DIM, TaskConfig
 
