@@ -1,0 +1,207 @@
+"""Issue 21: the DOF-generic core on the spatial task (x, y, z, r_x, r_y, r_z), the 3D envs and their symmetry.
+
+Oracles: the limits of eq. (3, 4) per DOF kind, LPPR's reduction (5, 7) against a rigid contact, the
+prior's exact Jacobian (13–16) against finite differences, the Kalman gain (18) at P = R, the group axioms
+of D4 and the exact equivariance of the group-averaged actor, the mirror symmetries of the 3D cells.
+"""
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+
+import vcskill  # noqa: F401  (registers the envs)
+from vcskill.agents.symmetry import (
+    D4_MATRICES,
+    EXACT_ELEMENTS,
+    GroupSymmetricActor,
+    symmetry_error,
+    symmetry_group,
+)
+from vcskill.env import PegInHoleEnv
+from vcskill.models import KalmanLocalModel, SpringPrior
+from vcskill.reward import is_overload
+from vcskill.rollout import Start, transform_start
+from vcskill.safety import lppr
+from vcskill.sim.robot3d import angles_from_matrix, rotation_matrix
+from vcskill.task import ConfigError, TaskConfig
+
+SQUARE = TaskConfig(dofs="spatial", shape="square")
+ROUND = TaskConfig(dofs="spatial", shape="round")
+
+
+def test_the_task_sizes_every_array_by_its_dofs_with_the_limits_of_eq_3_and_4():
+    planar = TaskConfig()
+    assert (planar.n_dof, planar.state_dim, planar.act_dim, planar.obs_dim) == (3, 13, 6, 13)
+    assert (SQUARE.n_dof, SQUARE.state_dim, SQUARE.act_dim, SQUARE.obs_dim) == (6, 25, 12, 25)
+    # translations take the planar x/y limits, rotations the w limits (eq. 3, 4)
+    np.testing.assert_array_equal(SQUARE.force_limit, [40, 40, 40, 5, 5, 5])
+    np.testing.assert_array_equal(SQUARE.stiffness_limit, [4000, 4000, 4000, 200, 200, 200])
+    np.testing.assert_allclose(SQUARE.step_limit, [1e-3] * 3 + [math.radians(2)] * 3)
+    assert SQUARE.obs_slices["xi"] == slice(24, 25) and SQUARE.dy_index == 19 and planar.dy_index == 10
+    np.testing.assert_array_equal(SQUARE.per_dof([1.0, 2.0, 3.0]), [1, 2, 1, 3, 3, 3])
+    np.testing.assert_array_equal(planar.per_dof([1.0, 2.0, 3.0]), [1, 2, 3])
+    with pytest.raises(ConfigError, match="shape"):
+        TaskConfig(shape="round")
+    with pytest.raises(ConfigError, match="observe_tilt"):
+        TaskConfig(dofs="spatial", observe_tilt=True)
+    with pytest.raises(ConfigError, match="dofs"):
+        TaskConfig(dofs="3d")
+
+
+@pytest.mark.parametrize("env_id", ["vcskill/PegInHole3D-v0", "vcskill/RoundPegInHole3D-v0"])
+@pytest.mark.parametrize("normalized", [True, False])
+@pytest.mark.filterwarnings("ignore:.*symmetric and normalized space:UserWarning")
+def test_3d_envs_pass_gymnasiums_and_sb3s_checkers(env_id, normalized):
+    from gymnasium.utils.env_checker import check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    env = gym.make(env_id, normalized=normalized)
+    assert env.observation_space.shape == (25,) and env.action_space.shape == (12,)
+    check_env(env.unwrapped, skip_render_check=True)
+    sb3_check_env(env.unwrapped, warn=False)
+
+
+def test_lppr_brings_a_six_dof_overload_inside_its_limits():
+    """The peg at the bottom of the square hole is blocked in all six DOFs (floor, walls 20 µm away); a
+    reference beyond every limit overloads every DOF, and one LPPR step (eq. 5, 7) with the same stiffness
+    brings every DOF inside its limit: against a rigid contact f' = ε f = (f^Lmt)²/f."""
+    env = PegInHoleEnv(SQUARE, normalized=False)
+    env.reset(seed=0, options={"angle_deg": 0.0, "offset_mm": 0.0, "offset_z_mm": 0.0, "yaw_deg": 0.0,
+                               "direction_deg": 0.0})
+    robot = env.robot
+    t = SQUARE
+    robot.place(robot.pose_for_tip([0.0, -t.hole_depth + 1e-6, 0.0], [0.0, 0.0, 0.0]), t.stiffness_limit)
+    overshoot = np.array([12e-3, -12e-3, -12e-3, *np.radians([1.8, 1.8, -1.8])])  # 48 N, 6.3 N·m
+    result = robot.step(robot.pose + overshoot, t.stiffness_limit)
+    assert is_overload(result.wrench, t).all(), result.wrench
+    reference, epsilon, active = lppr(robot.reference, robot.pose, result.wrench, t.force_limit)
+    assert active and np.all(epsilon < 1)
+    after = robot.step(reference, t.stiffness_limit)
+    assert not is_overload(after.wrench, t).any(), after.wrench
+    np.testing.assert_allclose(np.abs(after.wrench), t.force_limit**2 / np.abs(result.wrench), rtol=0.05)
+
+
+@pytest.mark.parametrize("task", [SQUARE, TaskConfig()], ids=["spatial", "planar"])
+def test_prior_jacobian_matches_finite_differences(task):
+    rng = np.random.default_rng(0)
+    prior = SpringPrior(task, eta=(0.9, 0.5, 0.7))
+    s, a = rng.normal(size=task.state_dim), rng.uniform(-1, 1, task.act_dim)
+    A, B, c = prior.linearize(s, a)
+    h = 1e-6
+    fd_A = np.stack([(prior.mean(s + h * e, a) - prior.mean(s - h * e, a)) / (2 * h) for e in np.eye(len(s))], 1)
+    fd_B = np.stack([(prior.mean(s, a + h * e) - prior.mean(s, a - h * e)) / (2 * h) for e in np.eye(len(a))], 1)
+    np.testing.assert_allclose(A, fd_A, atol=1e-6)
+    np.testing.assert_allclose(B, fd_B, atol=1e-6)
+    np.testing.assert_allclose(A @ s + B @ a + c, prior.mean(s, a), atol=1e-12)
+    assert A.shape == (task.state_dim, task.state_dim) and B.shape == (task.state_dim, task.act_dim)
+
+
+def test_klmf_gain_at_equal_covariances_is_one_half_in_six_dof():
+    """Eq. (18) with P = R: K = P (2P)⁻¹ = I/2, so the posterior (17) is the midpoint of prior and fit."""
+    rng = np.random.default_rng(1)
+    P = np.diag(rng.uniform(0.01, 0.1, 25))
+    model = KalmanLocalModel(SQUARE, P_fixed=P, R_fixed=P)
+    for _ in range(5):
+        model.update(rng.normal(size=25) * 0.1, rng.uniform(-1, 1, 12), rng.normal(size=25) * 0.1)
+    s, a = rng.normal(size=25) * 0.1, rng.uniform(-1, 1, 12)
+    mean, _ = model.predict(s, a)
+    np.testing.assert_allclose(model.gain, 0.5 * np.eye(25), atol=1e-12)
+    z = model.linear.mean_x(np.concatenate([s, a]))
+    np.testing.assert_allclose(mean, 0.5 * (model.prior.mean(s, a) + z), atol=1e-12)
+
+
+@pytest.mark.parametrize("task", [SQUARE, ROUND], ids=["square", "round"])
+def test_the_guide_sized_by_the_task_acts_inside_the_box(task):
+    from vcskill.agents.mge import MPCGuide
+
+    env = PegInHoleEnv(task)
+    guide = MPCGuide(task)
+    obs, _ = env.reset(seed=3)
+    guide.reset()
+    low = guide.mpc.lower
+    for _ in range(8):
+        action = guide.act(obs)
+        assert action.shape == (12,) and np.all(action >= low - 1e-12) and np.all(action <= 1.0)
+        next_obs, _, terminated, truncated, _ = env.step(action.astype(np.float32))
+        guide.observe(obs, action, next_obs)
+        obs = next_obs
+        if terminated or truncated:
+            break
+    assert guide.model.linear.n_samples > 0
+
+
+def test_d4_is_a_group_of_signed_permutations_acting_on_the_vectors():
+    group = symmetry_group(SQUARE)
+    assert [g.name for g in group] == list(D4_MATRICES) and len(group) == 8
+    rng = np.random.default_rng(2)
+    s, a = rng.normal(size=(3, 25)), rng.normal(size=(3, 12))
+    images = {tuple(np.round(g.obs(s[0]), 12)) for g in group}
+    assert len(images) == 8  # faithful
+    for g in group:
+        np.testing.assert_array_equal(g.inverse_action(g.action(a)), a)
+        np.testing.assert_array_equal(np.abs(g.obs(s)).sum(), np.abs(s).sum())  # a signed permutation
+        assert g.obs(s)[..., 24].tolist() == s[..., 24].tolist()  # ξ is invariant
+        assert np.all(g.action(np.abs(a))[..., 6:] >= 0)  # a stiffness keeps its sign
+        for h in group:  # closure: g h is in the group
+            gh = g.obs(h.obs(s[0]))
+            assert any(np.array_equal(gh, k.obs(s[0])) for k in group)
+    quarter = group[1]
+    # the quarter turn maps x → z: a force along +x becomes one along +z, a moment about x one about z
+    e_fx, e_mx = np.zeros(25), np.zeros(25)
+    e_fx[6], e_mx[9] = 1.0, 1.0
+    assert np.flatnonzero(quarter.obs(e_fx)).tolist() == [8] and np.flatnonzero(quarter.obs(e_mx)).tolist() == [11]
+
+
+def test_the_group_symmetric_actor_is_exactly_equivariant():
+    from vcskill.agents import TrainConfig
+    from vcskill.agents.algorithms import make_algorithm
+
+    env = PegInHoleEnv(SQUARE)
+    model = make_algorithm(TrainConfig(seed=3, task=SQUARE), env.observation_space, env.action_space)
+    assert isinstance(model.actor, GroupSymmetricActor) and isinstance(model.actor_target, GroupSymmetricActor)
+    obs = th.as_tensor(np.random.default_rng(0).normal(size=(64, 25)).astype(np.float32))
+    with th.no_grad():
+        direct = model.actor(obs)
+        for g in model.actor.group:
+            np.testing.assert_allclose(model.actor(g.obs(obs)).numpy(), g.action(direct).numpy(), atol=1e-6)
+
+
+START = {"angle_deg": 2.0, "direction_deg": 30.0, "offset_mm": 0.3, "offset_z_mm": -0.2}
+
+
+@pytest.mark.parametrize("task", [SQUARE, ROUND], ids=["square", "round"])
+@pytest.mark.parametrize("element", EXACT_ELEMENTS[1:])
+def test_the_axis_keeping_elements_are_exact_symmetries_of_the_3d_cells(task, element):
+    g = next(g for g in symmetry_group(task) if g.name == element)
+    start = START | ({"yaw_deg": 0.4} if task.shape == "square" else {})
+    assert symmetry_error(task, g, start, steps=15, seed=1) < 1e-9
+
+
+def test_quarter_turns_map_the_hinge_angles_only_to_first_order():
+    """G R Gᵀ for a quarter turn swaps the x and z hinges of R = R_x R_y R_z: the angles of the turned
+    orientation differ from the turned angles at second order (≤ θ²), not at first."""
+    group = {g.name: g for g in symmetry_group(SQUARE)}
+    for theta in (1.0, 3.0):
+        angles = np.radians([theta, 0.3 * theta, -0.7 * theta])
+        G = np.array([[0, 0, -1], [0, 1, 0], [1, 0, 0]], dtype=float)  # (x, z) → (−z, x)
+        turned = angles_from_matrix(G @ rotation_matrix(angles) @ G.T)
+        pose = np.zeros(25)
+        pose[3:6] = angles  # the e block's rotational part transforms as the angles do
+        mapped = group["quarter turn"].obs(pose)[3:6]
+        error = np.max(np.abs(turned - mapped))
+        assert 0 < error <= math.radians(theta) ** 2
+
+
+def test_mirrored_start_is_the_x_mirror_of_the_start():
+    start = Start(2.0, 0.3, 30.0, -0.2, 0.4)
+    a, _ = PegInHoleEnv(SQUARE).reset(seed=0, options=start.mirrored().options())
+    b, _ = PegInHoleEnv(SQUARE).reset(seed=0, options=transform_start(start.options(), "mirror x"))
+    np.testing.assert_allclose(a, b, atol=1e-12)
+    env = PegInHoleEnv(SQUARE)
+    env.reset(seed=0, options=start.options())
+    assert math.degrees(math.acos(env.robot.axis[1])) == pytest.approx(2.0, abs=1e-9)  # the tilt's magnitude
+    with pytest.raises(ValueError, match="spatial"):
+        PegInHoleEnv().reset(options={"angle_deg": 1.0, "direction_deg": 10.0})
