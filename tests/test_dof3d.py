@@ -205,3 +205,29 @@ def test_mirrored_start_is_the_x_mirror_of_the_start():
     assert math.degrees(math.acos(env.robot.axis[1])) == pytest.approx(2.0, abs=1e-9)  # the tilt's magnitude
     with pytest.raises(ValueError, match="spatial"):
         PegInHoleEnv().reset(options={"angle_deg": 1.0, "direction_deg": 10.0})
+
+
+def test_a_six_dof_robot_behind_the_bridge_announces_its_dofs_and_steps_like_the_local_env():
+    """The hello's task object carries the DOFs: the remote env takes the spatial spaces from it, and the same
+    seed and actions give the same floats in process and over the socket; a planar learner is refused."""
+    from vcskill.bridge.server import SimServer
+    from vcskill.registration import make_env
+
+    task = SQUARE.replace(max_steps=12)
+    with SimServer(port=0, task=task) as server:
+        remote = make_env(robot=server.url)
+        local = PegInHoleEnv(task)
+        assert remote.task.dofs == "spatial" and remote.task.shape == "square"
+        assert remote.action_space == local.action_space and remote.observation_space == local.observation_space
+        np.testing.assert_array_equal(remote.reset(seed=4)[0], local.reset(seed=4)[0])
+        rng = np.random.default_rng(0)
+        for _ in range(6):
+            action = rng.uniform(-1, 1, 12).astype(np.float32)
+            r, l_ = remote.step(action), local.step(action)
+            np.testing.assert_array_equal(r[0], l_[0])
+            assert r[1] == l_[1] and r[2] == l_[2] and r[3] == l_[3]
+            if r[2] or r[3]:
+                break
+        remote.close()
+        with pytest.raises(ValueError, match="dofs"):
+            make_env(robot=server.url, task=TaskConfig(max_steps=12))

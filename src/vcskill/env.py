@@ -6,17 +6,24 @@ deep slot (paper §IV.A), simulated quasi-statically in MuJoCo. Each step the ag
 reference pose and chooses the stiffness (eq. 2); the robot settles; the spring wrench is
 sensed. Registered as ``vcskill/PegInHole2D-v0``.
 
+The same class runs the spatial task (``TaskConfig(dofs="spatial")``, issue 21): a square peg 23.00 in a
+23.04 mm square hole (``vcskill/PegInHole3D-v0``) or a round one, ⌀ 23.00 in ⌀ 23.04 mm
+(``vcskill/RoundPegInHole3D-v0``), on six DOFs (x, y, z, r_x, r_y, r_z; y vertical, sim/model3d.py).
+Every space below has one entry per DOF of the task (docs/task.md, "3D").
+
 ## Action Space
 ``[Δx_d, Δy_d, Δw_d, k_x, k_y, k_w]`` (eq. 2), limited by eq. (3): |Δx_d|, |Δy_d| ≤ 1 mm,
 |Δw_d| ≤ 2°, k ∈ [0, (4000 N/m, 4000 N/m, 200 N·m/rad)]. Normalized (default): [-1, 1]^6 with
 Δ/Δ^Lmt and 2k/k^Lmt − 1. Out-of-range actions are clipped and ``info["clipped"]`` is set;
-NaN/inf or a wrong shape raise ``ValueError``.
+NaN/inf or a wrong shape raise ``ValueError``. Spatial: [Δx_d (6), k (6)] with the translations'
+limits on x, y, z and the rotation's on r_x, r_y, r_z, [-1, 1]^12.
 
 ## Observation Space
 13 numbers (eq. 8): e = x_d − x (3), f = K e (3), Δf (3), Δx (3), ξ = depth/H (1).
 Normalized (default): e by f^Lmt/k^Lmt, f and Δf by f^Lmt, Δx by Δx^Lmt, ξ as is. Optionally, for
 the learner only: the measured tilt w (``observe_tilt``) and the measured lateral tip position
 against the nominal hole axis (``observe_position``), in that order (``task.extra_obs_index``).
+Spatial: the same blocks over six DOFs, 25 numbers (no extras).
 
 ## Rewards
 Eq. (10) with (w_dis, w_f, w_stf) = (1, 1, 0.1) plus r_end of eq. (11); the terms are in
@@ -29,7 +36,9 @@ the reference on the pose (zero force). A fresh start also draws the cell's per-
 (sensor bias, stiffness error, hole-axis angle, the fields of ``TaskConfig.randomize``); the reset's
 ``info["cell"]`` reports them with the offset (docs/task.md, "The cell"). After an overload in
 ``on_overload="recover"`` mode, the next reset starts from the LPPR-recovered state instead (§II.C);
-in "restart" mode it starts fresh.
+in "restart" mode it starts fresh. Spatial: a tilt θ ~ U(−3°, 3°) about a horizontal axis in a uniformly
+random direction (``"direction_deg"``), offsets in x and z (``"offset_mm"``, ``"offset_z_mm"``), and for
+the square peg a yaw ~ U(−0.5°, 0.5°) (``"yaw_deg"``, TaskConfig.yaw_range_deg).
 
 ## Episode End
 Terminated: ξ > 0.98 (success, +1); any |f_i| > f^Lmt_i (overload, −1; in "continue" mode an

@@ -22,7 +22,7 @@ from typing import Protocol
 
 import numpy as np
 
-from vcskill.task import TaskConfig, denormalize_action
+from vcskill.task import D4_MATRICES, TaskConfig, denormalize_action
 
 
 class Ending(StrEnum):
@@ -108,8 +108,6 @@ def transform_start(options: dict, element: str) -> dict:
     seen through the D4 element named ``element`` (vcskill.agents.symmetry.D4_MATRICES): with Q the element's
     map of (x, z), the offset becomes Q o, the tilt direction Q e (θ kept: conjugating R_a(θ) by an
     improper G gives R_{Ga}(−θ) with Ga = −(Ge × ŷ), the same tilt about Ge × ŷ), the yaw det(Q) ψ."""
-    from vcskill.agents.symmetry import D4_MATRICES
-
     Q = np.array(D4_MATRICES[element], dtype=float)
     phi = math.radians(options["direction_deg"])
     e = Q @ np.array([math.cos(phi), math.sin(phi)])

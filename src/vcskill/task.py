@@ -43,6 +43,19 @@ peg's axis; planar w = r_z)."""
 DOF_KINDS = {"planar": (0, 1, 2), "spatial": (0, 1, 0, 2, 2, 2)}
 """Each DOF as the planar DOF whose limits (eq. 3, 4), noise scale and planner settings it takes: 0 a
 lateral translation (like x), 1 the vertical (y), 2 a rotation (like w)."""
+D4_MATRICES = {
+    "identity": ((1, 0), (0, 1)),
+    "quarter turn": ((0, -1), (1, 0)),
+    "half turn": ((-1, 0), (0, -1)),
+    "three-quarter turn": ((0, 1), (-1, 0)),
+    "mirror x": ((-1, 0), (0, 1)),
+    "mirror z": ((1, 0), (0, -1)),
+    "mirror diagonal": ((0, 1), (1, 0)),
+    "mirror antidiagonal": ((0, -1), (-1, 0)),
+}
+"""The 8 elements of D4 as signed permutations Q of the lateral coordinates (x, z): (x, z) → Q (x, z); the
+symmetry group of the spatial cells (vcskill.agents.symmetry, vcskill.rollout.transform_start)."""
+
 SHAPES = ("square", "round")
 """Peg and hole cross-sections (``TaskConfig.shape``); the planar task is the square's section."""
 

@@ -40,7 +40,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.td3.policies import Actor, TD3Policy
 
-from vcskill.task import EXTRA_OBS, OBS_DIM, TaskConfig
+from vcskill.task import D4_MATRICES, EXTRA_OBS, OBS_DIM, TaskConfig
 
 OBS_FLIP = (0, 2, 3, 5, 6, 8, 9, 11)
 """Observation entries that change sign under the mirror (x and w of e, f, Δf, Δx)."""
@@ -138,17 +138,6 @@ def _element(name: str, Q: np.ndarray) -> GroupElement:
     return GroupElement(name, obs_index, obs_sign, act_index, act_sign, inv_index, inv_sign)
 
 
-D4_MATRICES = {
-    "identity": ((1, 0), (0, 1)),
-    "quarter turn": ((0, -1), (1, 0)),
-    "half turn": ((-1, 0), (0, -1)),
-    "three-quarter turn": ((0, 1), (-1, 0)),
-    "mirror x": ((-1, 0), (0, 1)),
-    "mirror z": ((1, 0), (0, -1)),
-    "mirror diagonal": ((0, 1), (1, 0)),
-    "mirror antidiagonal": ((0, -1), (-1, 0)),
-}
-"""The 8 elements of D4 as signed permutations Q of the lateral coordinates (x, z): (x, z) → Q (x, z)."""
 EXACT_ELEMENTS = ("identity", "half turn", "mirror x", "mirror z")
 """The elements the simulator respects exactly (they keep the hinge axes; the module docstring)."""
 

@@ -50,7 +50,8 @@ def _task_from_limits(hello: dict) -> TaskConfig:
     limits = hello["limits"]
     step, stiffness, force = (np.asarray(limits[k], dtype=float) for k in ("step", "stiffness", "force"))
     if not (step.shape == stiffness.shape == force.shape == (3,)):
-        raise ValueError("limits must be three 3-vectors")
+        # a robot of six DOFs must send its task object (its DOFs and cell), not only the limits
+        raise ValueError("limits must be three 3-vectors (a 6-DOF robot sends its 'task' with dofs = 'spatial')")
     if step[0] != step[1] or stiffness[0] != stiffness[1] or force[0] != force[1]:
         raise ValueError("vcskill needs equal x and y limits")
     values = dict(
@@ -79,9 +80,10 @@ def robot_differences(mine: TaskConfig, my_mode: str, theirs: TaskConfig, their_
     return out
 
 
-LIMIT_FIELDS = ("force_limit_xy_N", "torque_limit_Nm", "max_step_xy_mm", "max_step_w_deg",
+LIMIT_FIELDS = ("dofs", "force_limit_xy_N", "torque_limit_Nm", "max_step_xy_mm", "max_step_w_deg",
                 "max_stiffness_xy_N_per_m", "max_stiffness_w_Nm_per_rad", "max_steps")
-"""What a learner's ``task`` expectation is checked on at the first connect."""
+"""What a learner's ``task`` expectation is checked on at the first connect: the DOFs (a 3-DOF learner must
+never drive a 6-DOF robot, nor the reverse) and the limits."""
 
 
 def _same(a, b) -> bool:

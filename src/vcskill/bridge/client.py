@@ -53,7 +53,7 @@ from vcskill.bridge.protocol import (
     remote_error,
 )
 from vcskill.env import ON_OVERLOAD_MODES, decode_action, make_spaces
-from vcskill.task import OBS_DIM, TaskConfig, normalize_action, normalize_obs
+from vcskill.task import TaskConfig, normalize_action, normalize_obs
 
 _NOT_RETRIED = ("unauthorized", "version_mismatch")
 
@@ -171,7 +171,7 @@ class RemotePegInHoleEnv(gym.Env):
         self._lost_mid_episode = False
         self._in_episode = False
         reply = self._request(message, retry=True)
-        obs_physical = _vector(reply, "obs", OBS_DIM)
+        obs_physical = _vector(reply, "obs", self.task.state_dim)
         self._in_episode = True
         info = info_from_wire(reply.get("info", {}))
         return self._emit(obs_physical), info
@@ -184,7 +184,7 @@ class RemotePegInHoleEnv(gym.Env):
                 f"Call reset() to reconnect and start a new episode."
             )
         reply = self._request({"type": "step", "action": physical.tolist()}, retry=False)
-        obs_physical = _vector(reply, "obs", OBS_DIM)
+        obs_physical = _vector(reply, "obs", self.task.state_dim)
         reward = reply.get("reward")
         terminated, truncated = reply.get("terminated"), reply.get("truncated")
         if not (isinstance(reward, (int, float)) and not isinstance(reward, bool) and math.isfinite(reward)):

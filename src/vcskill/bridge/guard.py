@@ -68,7 +68,7 @@ class RobotGuard:
         except Exception as exc:
             self._backend_failed("reset", exc)
         obs = np.asarray(obs, dtype=float)
-        if obs.shape != (13,) or not np.all(np.isfinite(obs)):
+        if obs.shape != (self.backend.task.state_dim,) or not np.all(np.isfinite(obs)):  # the state (8)
             self._backend_failed("reset", ValueError("the robot produced a non-finite or mis-shaped observation"))
         self.fault = None  # a successful reset puts the robot in a known state again
         self._retry_at = math.inf
@@ -92,7 +92,7 @@ class RobotGuard:
             obs, reward = np.asarray(obs, dtype=float), float(reward)
         except Exception as exc:
             self._backend_failed("step", exc)
-        if obs.shape != (13,) or not (np.all(np.isfinite(obs)) and math.isfinite(reward)):
+        if obs.shape != (task.state_dim,) or not (np.all(np.isfinite(obs)) and math.isfinite(reward)):
             self._backend_failed("step", ValueError("the robot produced a non-finite observation or reward"))
         info = dict(info)
         info["clipped"] = bool(not np.array_equal(physical, action) or info.get("clipped", False))

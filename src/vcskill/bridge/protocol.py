@@ -293,13 +293,14 @@ def parse_hello(message: dict) -> tuple[int, str | None, str | None]:
     return version, token, session
 
 
-def parse_action(message: dict) -> np.ndarray:
-    """The step's action as a finite float64 array (6,) in SI units; raises ``bad_action``."""
+def parse_action(message: dict, names: tuple[str, ...] = ACTION_NAMES) -> np.ndarray:
+    """The step's action as a finite float64 array in SI units, one entry per name of the robot's task
+    (``TaskConfig.action_names``: 6 planar, 12 spatial); raises ``bad_action``."""
     action = message.get("action")
-    if not isinstance(action, list) or len(action) != len(ACTION_NAMES):
-        raise ProtocolError("bad_action", f"'action' must be a list of {len(ACTION_NAMES)} numbers {ACTION_NAMES}")
+    if not isinstance(action, list) or len(action) != len(names):
+        raise ProtocolError("bad_action", f"'action' must be a list of {len(names)} numbers {names}")
     values = []
-    for name, value in zip(ACTION_NAMES, action, strict=True):
+    for name, value in zip(names, action, strict=True):
         if not is_number(value):
             raise ProtocolError("bad_action", f"action {name} is not a number")
         try:
@@ -344,7 +345,7 @@ def _to_float(value) -> float:
 
 # --- info on the wire ---------------------------------------------------------------------------
 ARRAY_INFO_KEYS = ("pose", "reference", "stiffness", "wrench", "peak_wrench")
-"""Info entries that are (3,) float arrays in SI units, DOF order (x, y, w)."""
+"""Info entries that are per-DOF float arrays in SI units, in the task's DOF order ((x, y, w) planar)."""
 REQUIRED_INFO_KEYS = ("success", "overload", "lppr_active", "clipped")
 
 

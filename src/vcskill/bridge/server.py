@@ -454,7 +454,7 @@ class BridgeServer:
             return {"type": "reset", "id": rid, "obs": obs.tolist(), "info": to_jsonable(info), "elapsed_s": elapsed}
 
     def _step(self, conn: Connection, message: dict, rid) -> dict:
-        action = parse_action(message)
+        action = parse_action(message, self.backend.task.action_names)  # sized by the robot's DOFs
         with self._lock:
             self._check_learner(conn)
             obs, reward, terminated, truncated, info, elapsed = self.guard.step(action)

@@ -22,6 +22,8 @@
 
   --task FIELD=VALUE (repeatable) trains every run of fig4/table2/fig5 on another cell, e.g.
   --task friction=0.4; give such a sweep its own --out (a cached run of another cell is retrained).
+  --env ID trains them on a registered vcskill env (vcskill/PegInHole3D-v0, RoundPegInHole3D-v0: the
+  3D cells; their Table II has no non-learned rows, the baselines being planar).
 """
 
 from __future__ import annotations
@@ -62,6 +64,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--task", action="append", default=[], metavar="FIELD=VALUE",
                         help="train on another cell: a TaskConfig field for every run (repeatable, TOML value; "
                              "use a separate --out)")
+    parser.add_argument("--env", metavar="ID", default=None,
+                        help="fig4/table2/fig5: train every run on a registered vcskill env (e.g. "
+                             "vcskill/PegInHole3D-v0; use a separate --out)")
     parser.add_argument("--cells", default=None, metavar="NAMES",
                         help="robustness: comma-separated cells of the suite (default: all)")
     parser.add_argument("--angles", default="0:9", help="table2: |e_w| in degrees, A:B[:STEP] or A,B,C (default 0:9)")
@@ -160,6 +165,17 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _env_fields(args) -> dict:
+    """The TaskConfig fields of --env (registration.ENV_IDS; none without it)."""
+    if getattr(args, "env", None) is None:
+        return {}
+    from vcskill.registration import ENV_IDS
+
+    if args.env not in ENV_IDS:
+        raise UsageError(f"--env: unknown env {args.env!r}; vcskill registers {', '.join(ENV_IDS)}")
+    return ENV_IDS[args.env]
+
+
 def _training_jobs(args, methods: list[str], angles) -> list:
     """One training job per (method, seed) of the sweep, on the --task cell."""
     from vcskill.cli.evaluate import evaluation_task
@@ -167,11 +183,14 @@ def _training_jobs(args, methods: list[str], angles) -> list:
     from vcskill.task import TaskConfig
 
     changes = {}
+    task_changes = dict(_env_fields(args))
     if args.task:
         from vcskill.cli.evaluate import parse_task_changes
 
         evaluation_task(TaskConfig(), None, args.task)  # an unknown field fails here, before any run
-        changes = {"overrides": {"task": parse_task_changes(args.task)}}
+        task_changes |= parse_task_changes(args.task)
+    if task_changes:
+        changes = {"overrides": {"task": task_changes}}
     return [
         Job(f"{method}/seed-{seed}", "vcskill.experiments.learning:training_job",
             {"method": method, "seed": seed, "episodes": args.episodes, "eval_every": args.eval_every,
@@ -189,7 +208,8 @@ def _learning(args, methods: list[str], angles: list[float]) -> dict:
     from vcskill.task import TaskConfig
 
     jobs = _training_jobs(args, methods, angles)
-    if args.target in ("table2", "all"):
+    task = TaskConfig().updated(dict(_env_fields(args)))
+    if args.target in ("table2", "all") and task.dofs == "planar":  # the baselines are planar
         jobs += [Job(f"baseline/{name.replace(' ', '-').replace('(', '').replace(')', '')}",
                      "vcskill.experiments.robustness:baseline_job", {"name": name, "runs": args.runs, "angles": angles},
                      cost=0.5 * args.runs)
@@ -223,7 +243,7 @@ def _learning(args, methods: list[str], angles: list[float]) -> dict:
         analysis.table2(runs, args.out, baselines)
         print(f"wrote {args.out}/table2.{{png,md,csv}}")
     if args.target in ("fig5", "all"):
-        force_limit = np.asarray(TaskConfig().force_limit)
+        force_limit = np.asarray(task.force_limit)
         analysis.fig5(runs, args.out, force_limit, method="mge" if "mge" in runs else next(iter(runs)))
         print(f"wrote {args.out}/fig5.{{png,md}}, fig5_summary.csv, fig5_events.csv")
     return {"sweep_s": sweep_s, "jobs": len(jobs), "computed": len(jobs) - already, "cached": already,

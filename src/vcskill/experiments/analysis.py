@@ -278,7 +278,7 @@ def _overload_counts(events: list[dict], lim: np.ndarray) -> dict[str, int]:
     counts = {}
     for e in events:
         before = np.asarray(e["before"]) / lim
-        for i, dof in enumerate("xyw"):
+        for i, dof in enumerate(_dof_names(len(lim))):
             if abs(before[i]) > 1:
                 key = f"{dof}{'+' if before[i] > 0 else '−'}"
                 counts[key] = counts.get(key, 0) + 1
@@ -310,8 +310,19 @@ def _fig5_summary(method: str, results: list[dict], events: list[dict], lim: np.
     }
 
 
+def _dof_names(n: int) -> tuple[str, ...]:
+    """The DOFs of an n-vector wrench: planar (x, y, w) or spatial (x, y, z, rx, ry, rz)."""
+    return ("x", "y", "w") if n == 3 else ("x", "y", "z", "rx", "ry", "rz")
+
+
 def _fig5_event_row(e: dict) -> dict:
     """One LPPR event as a row of fig5_events.csv (the next-step wrench empty when there was none)."""
+    if len(e["before"]) != 3:  # spatial: one column per DOF
+        names = _dof_names(len(e["before"]))
+        row = {}
+        for key in ("before", "after", "next"):
+            row |= {f"{key}_{name}": None if e[key] is None else e[key][i] for i, name in enumerate(names)}
+        return row | {"rounds": e["rounds"]}
     return {"before_fx": e["before"][0], "before_fy": e["before"][1], "before_mw": e["before"][2],
             "after_fx": e["after"][0], "after_fy": e["after"][1], "after_mw": e["after"][2],
             "next_fx": None if e["next"] is None else e["next"][0],
@@ -320,7 +331,13 @@ def _fig5_event_row(e: dict) -> dict:
 
 
 def _plot_fig5(plt, events: list[dict], lim: np.ndarray, path: Path) -> None:
-    """fig5.png: every event as an arrow in wrench space, (a) overload → after LPPR, (b) → next step."""
+    """fig5.png: every event as an arrow in wrench space, (a) overload → after LPPR, (b) → next step (the
+    spatial task: in the space of its three forces)."""
+    spatial = len(lim) != 3
+    if spatial:
+        lim = lim[:3]
+        events = [{k: (v[:3] if isinstance(v, list) and k in ("before", "after", "next") else v)
+                   for k, v in e.items()} for e in events]
     fig = plt.figure(figsize=(12, 5.5))
     for k, (title, start_key, end_key) in enumerate([("(a) LPPR: overload → recovered", "before", "after"),
                                                       ("(b) the next step", "after", "next")]):
@@ -333,7 +350,7 @@ def _plot_fig5(plt, events: list[dict], lim: np.ndarray, path: Path) -> None:
             ax.quiver(*p, *(q - p), color="tab:blue", lw=0.8, arrow_length_ratio=0.15)
         ax.set_xlabel("f_x [N]")
         ax.set_ylabel("f_y [N]")
-        ax.set_zlabel("m_w [N·m]")
+        ax.set_zlabel("f_z [N]" if spatial else "m_w [N·m]")
         ax.set_title(title)
     fig.tight_layout()
     _save(fig, path)
