@@ -179,7 +179,8 @@ class SymmetricTD3Policy(TD3Policy):
         super().__init__(*args, **kwargs)
 
     def _get_constructor_parameters(self) -> dict:
-        return super()._get_constructor_parameters() | {"dofs": self.dofs}
+        # saved with the policy only off the planar default, so a planar policy loads where the kwarg is unknown
+        return super()._get_constructor_parameters() | ({"dofs": self.dofs} if self.dofs != "planar" else {})
 
     def make_actor(self, features_extractor=None) -> Actor:
         actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
