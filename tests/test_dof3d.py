@@ -231,3 +231,19 @@ def test_a_six_dof_robot_behind_the_bridge_announces_its_dofs_and_steps_like_the
         remote.close()
         with pytest.raises(ValueError, match="dofs"):
             make_env(robot=server.url, task=TaskConfig(max_steps=12))
+
+
+def test_train_env_flag_sets_the_tasks_dofs_and_shape_under_task_changes():
+    from vcskill.cli import build_parser
+    from vcskill.cli.train import _config_from
+    from vcskill.errors import UsageError
+    from vcskill.registration import ENV_IDS, env_task
+
+    parser, _ = build_parser()
+    args = parser.parse_args(["train", "--method", "mge", "--env", "vcskill/RoundPegInHole3D-v0", "--task",
+                              "friction=0.3", "--out", "unused"])
+    task = _config_from(args).task
+    assert (task.dofs, task.shape, task.friction) == ("spatial", "round", 0.3)
+    assert env_task("vcskill/PegInHole3D-v0") == TaskConfig(dofs="spatial") and set(ENV_IDS) <= set(gym.registry)
+    with pytest.raises(UsageError, match="unknown env"):
+        _config_from(parser.parse_args(["train", "--method", "mge", "--env", "vcskill/Nope-v0", "--out", "x"]))
