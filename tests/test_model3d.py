@@ -185,9 +185,8 @@ def test_six_dof_spring_law_in_free_space(cc):
 
 def test_generic_controller_reproduces_the_planar_robot_exactly():
     """StiffnessRobotN (the DOF-generic settle loop of sim/stiffness.py) built by hand on the planar model is
-    StiffnessRobot, step
-    for step, bit for bit: a tilted peg pushed into the hole with changing stiffness (contacts, wedging,
-    refinement)."""
+    StiffnessRobot, step for step, bit for bit: a tilted peg pushed into the hole with changing stiffness
+    (contacts, wedging, refinement)."""
     physics = PhysicsConfig()
     planar = StiffnessRobot(TASK, physics)
     generic = StiffnessRobotN(build_model(TASK, physics), physics, mass=[physics.peg_mass, physics.peg_mass,
