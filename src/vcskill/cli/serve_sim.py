@@ -1,7 +1,9 @@
 """Serve the MuJoCo peg-in-hole robot over the vcskill robot socket protocol (docs/protocol.md).
 
 A learner connects with `vcskill train --robot tcp://HOST:PORT` or
-`gymnasium.make("vcskill/PegInHole2D-v0", robot="tcp://HOST:PORT")`. The server clips actions to
+`gymnasium.make("vcskill/PegInHole2D-v0", robot="tcp://HOST:PORT")`. `--env vcskill/PegInHole3D-v0` (or
+RoundPegInHole3D-v0) serves a 3D cell on six DOFs; its hello's task carries the DOFs, and the learner
+takes its spaces from it (`vcskill train --robot URL --env vcskill/PegInHole3D-v0`). The server clips actions to
 the limits of eq. (3), applies LPPR on overload, and holds the robot (x_d <- x) when no command
 arrives within --timeout seconds. One learner at a time; connections that have not said hello
 share --max-connections - 1 slots (a new one evicts the oldest), so they cannot lock it out.
@@ -58,6 +60,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "with LPPR in the next step (default recover)")
     parser.add_argument("--task", type=Path, default=None, metavar="TOML",
                         help="TOML file of TaskConfig fields (geometry, limits, friction ...); default: the paper's")
+    parser.add_argument("--env", metavar="ID", default=None,
+                        help="serve a registered vcskill env's cell (e.g. vcskill/PegInHole3D-v0: six DOFs), "
+                             "over --task")
     parser.add_argument("--max-message-bytes", type=int, default=MAX_MESSAGE_BYTES,
                         help=f"longest accepted request line (default {MAX_MESSAGE_BYTES})")
     parser.add_argument("--max-hello-bytes", type=int, default=4096,
@@ -94,12 +99,20 @@ def run(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     token = args.token if args.token is not None else os.environ.get(TOKEN_ENV_VAR) or None
+    task = load_task(args.task)
+    if getattr(args, "env", None):
+        from vcskill.registration import env_task
+
+        try:
+            task = env_task(args.env, task)
+        except ValueError as exc:
+            raise UsageError(f"--env: {exc}") from None
     try:
         server = SimServer(
             host=args.host, port=args.port, token=token, timeout=args.timeout, idle_timeout=args.idle_timeout,
             slot_grace=args.slot_grace, handshake_timeout=args.handshake_timeout,
             max_message_bytes=args.max_message_bytes, max_hello_bytes=args.max_hello_bytes,
-            max_connections=args.max_connections, task=load_task(args.task), on_overload=args.on_overload,
+            max_connections=args.max_connections, task=task, on_overload=args.on_overload,
         )
     except ValueError as exc:  # refused options (a non-loopback bind without a strong token, a bad task)
         raise UsageError(str(exc)) from None
