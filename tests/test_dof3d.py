@@ -247,3 +247,16 @@ def test_train_env_flag_sets_the_tasks_dofs_and_shape_under_task_changes():
     assert env_task("vcskill/PegInHole3D-v0") == TaskConfig(dofs="spatial") and set(ENV_IDS) <= set(gym.registry)
     with pytest.raises(UsageError, match="unknown env"):
         _config_from(parser.parse_args(["train", "--method", "mge", "--env", "vcskill/Nope-v0", "--out", "x"]))
+
+
+def test_spatial_axis_reference_and_per_dof_cell_draws():
+    """start_reference='axis' puts the reference upright: the first e's rotational block is minus the hinge
+    angles; the per-episode stiffness error and sensor bias are drawn per DOF, the torques' bias scaled by
+    torque_limit/force_limit (TaskConfig.wrench_scale)."""
+    task = SQUARE.replace(start_reference="axis", stiffness_error=0.1, sensor_bias_N=0.5)
+    env = PegInHoleEnv(task, normalized=False)
+    obs, info = env.reset(seed=2)
+    np.testing.assert_allclose(obs[3:6], -env.robot.pose[3:], atol=1e-7)  # float32 observation
+    np.testing.assert_allclose(env.robot.realized_stiffness, env.robot.stiffness * (1 + env.robot.stiffness_error))
+    bias = np.array(info["cell"]["sensor_bias"])
+    assert bias.shape == (6,) and np.all(np.abs(bias) <= 0.5 * task.wrench_scale) and np.any(bias[3:] != 0)
