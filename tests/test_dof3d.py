@@ -219,7 +219,8 @@ def test_a_six_dof_robot_behind_the_bridge_announces_its_dofs_and_steps_like_the
         local = PegInHoleEnv(task)
         assert remote.task.dofs == "spatial" and remote.task.shape == "square"
         assert remote.action_space == local.action_space and remote.observation_space == local.observation_space
-        np.testing.assert_array_equal(remote.reset(seed=4)[0], local.reset(seed=4)[0])
+        start = Start(2.5, 0.2, 70.0, -0.3, 0.3).options()  # the spatial reset options cross the wire
+        np.testing.assert_array_equal(remote.reset(seed=4, options=start)[0], local.reset(seed=4, options=start)[0])
         rng = np.random.default_rng(0)
         for _ in range(6):
             action = rng.uniform(-1, 1, 12).astype(np.float32)

@@ -7,7 +7,8 @@ most simply an :class:`~vcskill.bridge.impedance.ImpedanceRobot` wrapped in
 :class:`~vcskill.bridge.impedance.ImpedanceBackend`.
 ``docs/protocol.md`` ("Connecting your controller") is the contract in prose.
 
-All numbers are SI (m, rad, N, N·m, N/m, N·m/rad), DOF order (x, y, w). The transport calls a
+All numbers are SI (m, rad, N, N·m, N/m, N·m/rad), in the task's DOF order: (x, y, w), or for a 6-DOF
+robot (``TaskConfig.dofs = "spatial"``) (x, y, z, r_x, r_y, r_z). The transport calls a
 backend from one thread at a time (under its lock), so a backend needs no locking of its own.
 """
 
@@ -23,7 +24,7 @@ from vcskill.task import TaskConfig
 
 @dataclass(frozen=True)
 class RobotState:
-    """What the robot senses now: pose x, reference x_d, stiffness K and wrench f, each (3,) SI."""
+    """What the robot senses now: pose x, reference x_d, stiffness K and wrench f, each (n,) SI (n DOFs)."""
 
     pose: np.ndarray
     reference: np.ndarray
@@ -41,8 +42,8 @@ class RobotBackend(Protocol):
 
     ``task`` and ``on_overload`` are announced in every hello (the learner normalizes with the
     task's limits). ``reset`` and ``step`` return what the wire carries (§4.2, §4.3): the
-    13-vector observation of eq. (8), the reward of eq. (10)–(11) and an ``info`` dict with at
-    least ``success``, ``overload``, ``lppr_active`` and ``clipped``.
+    observation of eq. (8) (4n + 1 numbers: 13 planar, 25 spatial), the reward of eq. (10)–(11)
+    and an ``info`` dict with at least ``success``, ``overload``, ``lppr_active`` and ``clipped``.
 
     Any method may raise: the transport catches every exception, logs it, holds the robot by
     the path that remains and answers ``robot_error`` (docs/protocol.md "What a backend may
@@ -56,13 +57,14 @@ class RobotBackend(Protocol):
     """Informative, sent as the hello's ``server``."""
 
     def reset(self, seed: int | None, options: dict) -> tuple[np.ndarray, dict]:
-        """Move to a start pose with zero force and arm; (obs (13,), info). ``options`` has only
-        the validated keys ``angle_deg``, ``offset_mm`` and ``fresh``; raise ``ValueError`` for a
+        """Move to a start pose with zero force and arm; (obs (4n + 1,), info). ``options`` has only
+        the validated keys ``angle_deg``, ``offset_mm`` and ``fresh`` (spatial: also ``direction_deg``,
+        ``offset_z_mm``, ``yaw_deg``); raise ``ValueError`` for a
         start the robot refuses (the learner gets ``bad_options``)."""
         ...
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
-        """Command x_d ← x_d + action[:3] and K ← action[3:] (already clipped to the task's
+        """Command x_d ← x_d + action[:n] and K ← action[n:] (already clipped to the task's
         limits), wait until the motion settles, sense; (obs, reward, terminated, truncated, info)."""
         ...
 

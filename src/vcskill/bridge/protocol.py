@@ -33,7 +33,9 @@ DEFAULT_WATCHDOG_S = 2.0
 """No command for this long after the last reply while the robot is armed → hold (x_d ← x)."""
 TOKEN_ENV_VAR = "VCSKILL_ROBOT_TOKEN"
 """Environment variable read for the token when none is passed explicitly."""
-RESET_OPTION_KEYS = ("angle_deg", "offset_mm", "fresh")
+RESET_OPTION_KEYS = ("angle_deg", "offset_mm", "fresh", "direction_deg", "offset_z_mm", "yaw_deg")
+"""Reset options a request may carry; the last three are the spatial task's (a planar robot refuses them as
+``bad_options``)."""
 MAX_ID_CHARS = 64
 MAX_SEED = 2**64
 MAX_NESTING = 32
