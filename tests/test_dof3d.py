@@ -261,3 +261,65 @@ def test_spatial_axis_reference_and_per_dof_cell_draws():
     np.testing.assert_allclose(env.robot.realized_stiffness, env.robot.stiffness * (1 + env.robot.stiffness_error))
     bias = np.array(info["cell"]["sensor_bias"])
     assert bias.shape == (6,) and np.all(np.abs(bias) <= 0.5 * task.wrench_scale) and np.any(bias[3:] != 0)
+
+
+class SpringRobot6:
+    """A scripted 6-DOF impedance controller (an ImpedanceRobot): the peg tip on the robot's spring, f = K (x_d − x),
+    following the reference except where the table top y = 0 (outside the square hole's clearance) or the
+    hole's floor y = −H stops it."""
+
+    def __init__(self, task: TaskConfig):
+        self.task = task
+        self.pose, self.reference = np.zeros(6), np.zeros(6)
+        self.stiffness = 0.5 * task.stiffness_limit
+
+    def read_state(self):
+        from vcskill.bridge.backend import RobotState
+
+        return RobotState(self.pose.copy(), self.reference.copy(), self.stiffness.copy(),
+                          self.stiffness * (self.reference - self.pose))
+
+    def command(self, reference, stiffness) -> None:
+        self.reference, self.stiffness = np.array(reference, dtype=float), np.array(stiffness, dtype=float)
+        half_clearance = 0.5 * (self.task.hole_width_mm - self.task.peg_width_mm) * 1e-3
+        in_hole = abs(self.reference[0]) <= half_clearance and abs(self.reference[2]) <= half_clearance
+        self.pose = self.reference.copy()
+        self.pose[1] = max(self.reference[1], -self.task.hole_depth if in_hole else 0.0)
+
+    def hold(self) -> None:
+        self.reference = self.pose.copy()
+
+    def move_to_start(self, pose, stiffness) -> None:
+        self.pose, self.reference = np.array(pose, dtype=float), np.array(pose, dtype=float)
+        self.stiffness = np.array(stiffness, dtype=float)
+
+    def close(self) -> None:
+        pass
+
+
+def test_a_six_dof_controller_behind_the_impedance_backend_gets_lppr_over_the_socket():
+    """A 6-DOF controller connects through the robot backend (ImpedanceBackend, BridgeServer): pushing down on
+    the table beside the hole, 4 N more per step, overloads at −42.8 N; the recovering reset's LPPR (eq. 5, 7)
+    leaves (f^Lmt)²/f."""
+    from vcskill.bridge.client import RemotePegInHoleEnv
+    from vcskill.bridge.impedance import ImpedanceBackend, ImpedanceRobot
+    from vcskill.bridge.server import BridgeServer
+
+    robot = SpringRobot6(SQUARE)
+    assert isinstance(robot, ImpedanceRobot)
+    with BridgeServer(ImpedanceBackend(robot, SQUARE), port=0) as server:
+        env = RemotePegInHoleEnv(server.url, normalized=False, busy_timeout=0)
+        assert env.task.dofs == "spatial" and env.observation_space.shape == (25,)
+        obs, info = env.reset(options={"angle_deg": 0.0, "direction_deg": 0.0, "yaw_deg": 0.0})
+        assert obs.shape == (25,) and info["start"] == "fresh"
+        assert info["pose"][1] == pytest.approx(SQUARE.start_gap_mm * 1e-3)  # an upright peg's lowest point: its tip
+        stiff = SQUARE.stiffness_limit
+        env.step(np.concatenate([[1e-3, 0, 0, 0, 0, 0], stiff]))  # beside the hole, on the table
+        infos = [env.step(np.concatenate([[0, -1e-3, 0, 0, 0, 0], stiff])) for _ in range(11)]
+        assert [i[4]["overload"] for i in infos] == [False] * 10 + [True]
+        force = infos[-1][4]["wrench"][1]
+        assert math.isclose(force, -4000.0 * (11 - 0.3) * 1e-3, rel_tol=1e-9)
+        _, start = env.reset()
+        assert start["start"] == "recovered" and start["lppr_event"]["inside_after_one"]
+        assert math.isclose(start["wrench"][1], 40.0**2 / force, rel_tol=1e-9)
+        env.close()

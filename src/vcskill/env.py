@@ -152,26 +152,13 @@ class PegInHoleEnv(gym.Env):
         """ξ: insertion depth / H, counted only while the tip is inside the hole (eq. 8): laterally between
         the walls (square: both lateral coordinates; round: the distance from the axis), below the mouth."""
         lateral, height = self._tip_in_hole()
-        half = 0.5 * self.cell.hole_width_mm * 1e-3
-        if self.task.dofs == "planar":
-            inside = abs(lateral) < half and height < 0
-        elif self.task.shape == "square":
-            inside = bool(np.all(np.abs(lateral) < half)) and height < 0
-        else:
-            inside = math.hypot(lateral[0], lateral[1]) < half and height < 0
-        return float(min(1.0, -height / self.task.hole_depth)) if inside else 0.0
+        return depth_fraction(self.task, lateral, height, self.cell.hole_width_mm)
 
     def _out_of_workspace(self) -> bool:
         """The tip farther than workspace_lateral_mm from the hole's axis (spatial: in distance) or
         workspace_above_mm above the mouth, or any rotational DOF beyond workspace_angle_deg."""
         lateral, height = self._tip_in_hole()
-        t = self.task
-        distance = abs(lateral) if t.dofs == "planar" else math.hypot(lateral[0], lateral[1])
-        return bool(
-            distance > t.workspace_lateral_mm * 1e-3
-            or height > t.workspace_above_mm * 1e-3
-            or np.max(np.abs(self.robot.pose[t.rotational])) > math.radians(t.workspace_angle_deg)
-        )
+        return out_of_workspace(self.task, lateral, height, self.robot.pose)
 
     def _sense(self, wrench: np.ndarray) -> np.ndarray:
         """What the force/torque sensor reads: the spring's true wrench, plus the episode's bias and noise."""
@@ -250,46 +237,21 @@ class PegInHoleEnv(gym.Env):
         about the peg's axis (R = R_tilt R_y(ψ)); the peg's lowest point ``start_gap_mm`` above the mouth, the
         tip above the nominal axis, the reference on the pose. Options fix each: angle_deg, direction_deg,
         offset_mm (x), offset_z_mm, yaw_deg."""
-        from vcskill.sim.probes3d import peg_support, tilt_angles
-        from vcskill.sim.robot3d import angles_from_matrix, rotation_matrix
-
-        t, rng = self.task, self.np_random
-
-        def option(name, low, high):
-            value = float(options[name]) if name in options else float(rng.uniform(low, high))
-            if not math.isfinite(value):
-                raise ValueError(f"{name} must be finite, got {value}")
-            return value
-
-        a, r = t.train_angle_range_deg, t.hole_offset_range_mm
-        angle_deg = option("angle_deg", -a, a)
-        direction_deg = option("direction_deg", 0.0, 180.0)
-        offset = [option("offset_mm", -r, r), option("offset_z_mm", -r, r)]
-        yaw_deg = option("yaw_deg", -t.yaw_range_deg, t.yaw_range_deg) if t.shape == "square" else 0.0
-        if abs(angle_deg) >= t.workspace_angle_deg or abs(yaw_deg) >= t.workspace_angle_deg:
-            raise ValueError(f"angle_deg and yaw_deg must be inside ±{t.workspace_angle_deg}°, "
-                             f"got {angle_deg}, {yaw_deg}")
-        if math.hypot(*offset) >= t.workspace_lateral_mm:
-            raise ValueError(f"the offset (offset_mm, offset_z_mm) must be inside {t.workspace_lateral_mm} mm, "
-                             f"got {offset}")
-        if t.shape == "round" and options.get("yaw_deg", 0.0) != 0.0:
-            raise ValueError("yaw_deg: the round peg has no yaw error (its cell is symmetric about the axis)")
+        t = self.task
+        start = draw_spatial_start(t, options, self.np_random)
+        offset = [start["offset_mm"], start["offset_z_mm"]]
         self._draw_cell(offset)
         t = self.cell
-        R = rotation_matrix(tilt_angles(math.radians(angle_deg), math.radians(direction_deg)))
-        angles = angles_from_matrix(R @ rotation_matrix([0.0, math.radians(yaw_deg), 0.0]))
+        angles = spatial_start_angles(start)
         self.robot.set_hole_offset(np.array(offset) * 1e-3)
-        # the tip height at which the lowest point of the filleted peg touches the mouth's plane, plus the gap
-        tip_y = peg_support(t, t.shape, np.zeros(3), angles, np.array([0.0, -1.0, 0.0])) + t.start_gap_mm * 1e-3
-        pose = self.robot.pose_for_tip(np.array([0.0, tip_y, 0.0]), angles)
-        self.robot.place(pose, 0.5 * t.stiffness_limit)
+        tip = np.array([0.0, spatial_start_height(t, angles), 0.0])
+        self.robot.place(self.robot.pose_for_tip(tip, angles), 0.5 * t.stiffness_limit)
         if t.start_reference == "axis":
             reference = self.robot.reference.copy()
             reference[t.rotational] = 0.0
             self.robot.set_reference(reference)
         self._recoveries_in_a_row = 0
-        return {"start": "fresh", "angle_deg": angle_deg, "offset_mm": offset[0], "direction_deg": direction_deg,
-                "offset_z_mm": offset[1], "yaw_deg": yaw_deg}
+        return {"start": "fresh", **start}
 
     def _draw_cell(self, offset_mm) -> float:
         """Draw this episode's cell (TaskConfig.randomize, hole axis, stiffness error, sensor bias) from
@@ -557,6 +519,79 @@ def decode_action(action, task: TaskConfig, normalized: bool, action_space: spac
     # exact physical bounds of eq. (3), whatever float32 did to the box
     physical = np.clip(physical, task.action_low, task.action_high)
     return physical, clipped
+
+
+# --- the geometry of a state and of a start, public for the robot backends (bridge/impedance.py) --------
+def depth_fraction(task: TaskConfig, lateral, height: float, hole_width_mm: float) -> float:
+    """ξ of eq. (8): depth / H while the tip is below the mouth and laterally inside the hole — planar
+    |lateral| < D/2; spatial square both |x|, |z| < D/2, round √(x² + z²) < D/2 — else 0. ``lateral``: the tip
+    from the hole's axis (a float planar, (x, z) spatial) [m]; ``height`` above the mouth [m]."""
+    half = 0.5 * hole_width_mm * 1e-3
+    if task.dofs == "planar":
+        inside = abs(lateral) < half and height < 0
+    elif task.shape == "square":
+        inside = bool(np.all(np.abs(lateral) < half)) and height < 0
+    else:
+        inside = math.hypot(lateral[0], lateral[1]) < half and height < 0
+    return float(min(1.0, -height / task.hole_depth)) if inside else 0.0
+
+
+def out_of_workspace(task: TaskConfig, lateral, height: float, pose: np.ndarray) -> bool:
+    """The allowable workspace's exit (§III.A): the tip farther than workspace_lateral_mm from the hole's axis
+    (spatial: the distance in the lateral plane), higher than workspace_above_mm above the mouth, or any
+    rotational DOF of ``pose`` beyond workspace_angle_deg."""
+    distance = abs(lateral) if task.dofs == "planar" else math.hypot(lateral[0], lateral[1])
+    return bool(
+        distance > task.workspace_lateral_mm * 1e-3
+        or height > task.workspace_above_mm * 1e-3
+        or np.max(np.abs(pose[task.rotational])) > math.radians(task.workspace_angle_deg)
+    )
+
+
+def draw_spatial_start(task: TaskConfig, options: dict, rng: np.random.Generator) -> dict:
+    """A spatial start's parameters (docs/task.md, "3D"), each from ``options`` or drawn from ``rng`` in this
+    order: angle_deg θ ~ U(−a, a), direction_deg φ ~ U(0°, 180°), offset_mm and offset_z_mm ~ U(−r, r), and
+    for the square peg yaw_deg ~ U(−y, y) (round: 0). ValueError for a start outside the workspace."""
+
+    def option(name, low, high):
+        value = float(options[name]) if name in options else float(rng.uniform(low, high))
+        if not math.isfinite(value):
+            raise ValueError(f"{name} must be finite, got {value}")
+        return value
+
+    a, r = task.train_angle_range_deg, task.hole_offset_range_mm
+    angle_deg = option("angle_deg", -a, a)
+    direction_deg = option("direction_deg", 0.0, 180.0)
+    offset = [option("offset_mm", -r, r), option("offset_z_mm", -r, r)]
+    yaw_deg = option("yaw_deg", -task.yaw_range_deg, task.yaw_range_deg) if task.shape == "square" else 0.0
+    if abs(angle_deg) >= task.workspace_angle_deg or abs(yaw_deg) >= task.workspace_angle_deg:
+        raise ValueError(f"angle_deg and yaw_deg must be inside ±{task.workspace_angle_deg}°, "
+                         f"got {angle_deg}, {yaw_deg}")
+    if math.hypot(*offset) >= task.workspace_lateral_mm:
+        raise ValueError(f"the offset (offset_mm, offset_z_mm) must be inside {task.workspace_lateral_mm} mm, "
+                         f"got {offset}")
+    if task.shape == "round" and options.get("yaw_deg", 0.0) != 0.0:
+        raise ValueError("yaw_deg: the round peg has no yaw error (its cell is symmetric about the axis)")
+    return {"angle_deg": angle_deg, "offset_mm": offset[0], "direction_deg": direction_deg,
+            "offset_z_mm": offset[1], "yaw_deg": yaw_deg}
+
+
+def spatial_start_angles(start: dict) -> np.ndarray:
+    """The hinge angles (3,) of a spatial start: the tilt θ about e × ŷ (e at φ), after the yaw ψ about the peg's
+    axis, R = R_tilt R_y(ψ)."""
+    from vcskill.sim.probes3d import tilt_angles
+    from vcskill.sim.robot3d import angles_from_matrix, rotation_matrix
+
+    R = rotation_matrix(tilt_angles(math.radians(start["angle_deg"]), math.radians(start["direction_deg"])))
+    return angles_from_matrix(R @ rotation_matrix([0.0, math.radians(start["yaw_deg"]), 0.0]))
+
+
+def spatial_start_height(task: TaskConfig, angles: np.ndarray) -> float:
+    """Tip height [m] at which the lowest point of the filleted 3D peg (its analytic support,
+    probes3d.peg_support) is ``start_gap_mm`` above the mouth, at hinge angles ``angles``."""
+    from vcskill.sim.probes3d import peg_support
+
+    return peg_support(task, task.shape, np.zeros(3), angles, np.array([0.0, -1.0, 0.0])) + task.start_gap_mm * 1e-3
 
 
 def start_height(task: TaskConfig, w: float) -> float:

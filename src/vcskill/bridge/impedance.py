@@ -12,6 +12,11 @@ the nominal centre of the hole's mouth; the robot cannot move the hole, so the r
 ``offset_mm`` is validated and ignored. Likewise a real cell has its own sensor bias, stiffness
 error and hole misalignment: the TaskConfig fields that simulate them (:data:`SIMULATED_CELL_FIELDS`)
 must be off, and the observation is (8) only (no ``observe_tilt`` or ``observe_position``).
+
+Six DOFs (``TaskConfig.dofs = "spatial"``, issue 21): the same over (x, y, z, r_x, r_y, r_z) — y vertical,
+the rotation the intrinsic X-Y-Z hinge angles of docs/task.md, "3D" — with the spatial starts (a tilt in a
+direction, the square peg's yaw; the offsets validated and ignored), ξ laterally inside the square or round
+hole and the workspace bound in the lateral plane: the pure functions of :mod:`vcskill.env`.
 """
 
 from __future__ import annotations
@@ -22,7 +27,17 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from vcskill.bridge.backend import RobotState
-from vcskill.env import MAX_LPPR_ROUNDS, ON_OVERLOAD_MODES, OVERLOAD_ENDS_EPISODE, start_height
+from vcskill.env import (
+    MAX_LPPR_ROUNDS,
+    ON_OVERLOAD_MODES,
+    OVERLOAD_ENDS_EPISODE,
+    depth_fraction,
+    draw_spatial_start,
+    out_of_workspace,
+    spatial_start_angles,
+    spatial_start_height,
+    start_height,
+)
 from vcskill.reward import is_overload, reward_terms, terminal_reward
 from vcskill.safety import lppr
 from vcskill.task import ConfigError, TaskConfig
@@ -44,7 +59,8 @@ def check_real_robot_task(task: TaskConfig) -> None:
 
 @runtime_checkable
 class ImpedanceRobot(Protocol):
-    """A Cartesian impedance controller at the peg tip (f = K (x_d − x)), SI units, DOF (x, y, w)."""
+    """A Cartesian impedance controller at the peg tip (f = K (x_d − x)), SI units, DOF (x, y, w) — or
+    (x, y, z, r_x, r_y, r_z) for a spatial task."""
 
     def read_state(self) -> RobotState:
         """Pose x, reference x_d, stiffness K and the sensed wrench f now."""
@@ -88,7 +104,8 @@ class ImpedanceBackend:
     def reset(self, seed, options):
         if seed is not None:
             self._rng = np.random.default_rng(seed)
-        fixed = "angle_deg" in options or "offset_mm" in options or options.get("fresh", False) or seed is not None
+        fixed = (any(key in options for key in ("angle_deg", "offset_mm", "direction_deg", "offset_z_mm", "yaw_deg"))
+                 or options.get("fresh", False) or seed is not None)
         recover = (self.on_overload == "recover" and self._pending_overload and not fixed
                    and self._recoveries_in_a_row < self.task.max_recoveries_in_a_row)
         start = self._recover() if recover else self._fresh_start(options)
@@ -100,6 +117,16 @@ class ImpedanceBackend:
 
     def _fresh_start(self, options: dict) -> dict:
         t = self.task
+        if t.dofs == "spatial":
+            start = draw_spatial_start(t, options, self._rng)  # the offsets: validated, ignored (see above)
+            angles = spatial_start_angles(start)
+            self.robot.move_to_start(np.concatenate([[0.0, spatial_start_height(t, angles), 0.0], angles]),
+                                     0.5 * t.stiffness_limit)
+            self._recoveries_in_a_row = 0
+            return {"start": "fresh", **start}
+        spatial = [key for key in ("direction_deg", "offset_z_mm", "yaw_deg") if key in options]
+        if spatial:
+            raise ValueError(f"reset options {spatial} need a spatial task (TaskConfig.dofs = 'spatial')")
         angle = float(options.get("angle_deg", self._rng.uniform(-t.train_angle_range_deg, t.train_angle_range_deg)))
         offset = float(options.get("offset_mm", 0.0))
         if not abs(angle) < t.workspace_angle_deg:
@@ -115,7 +142,7 @@ class ImpedanceBackend:
     def _recover(self) -> dict:
         """LPPR from the overloaded state, at most MAX_LPPR_ROUNDS rounds, stiffness unchanged (§5.3)."""
         state = self.robot.read_state()
-        before, epsilon, rounds = state.wrench.copy(), np.ones(3), 0
+        before, epsilon, rounds = state.wrench.copy(), np.ones(self.task.n_dof), 0
         while rounds < MAX_LPPR_ROUNDS and is_overload(state.wrench, self.task).any():
             reference, epsilon, _ = lppr(state.reference, state.pose, state.wrench, self.task.force_limit)
             self.robot.command(reference, state.stiffness)
@@ -133,14 +160,15 @@ class ImpedanceBackend:
         reference, lppr_active = before.reference, False
         if self._pending_overload:  # "continue" mode: LPPR acts first in this step (eq. 5, 7)
             reference, _, lppr_active = lppr(reference, before.pose, self._last.wrench, t.force_limit)
-        self.robot.command(reference + action[:3], np.asarray(action[3:], dtype=float))
+        n = t.n_dof
+        self.robot.command(reference + action[:n], np.asarray(action[n:], dtype=float))
         state = self.robot.read_state()
         self._steps += 1
         obs = self._observation(state, before)
         overload = bool(is_overload(state.wrench, t).any())
-        success = bool(obs[12] > t.success_depth_fraction and not overload)
+        success = bool(obs[t.xi_index] > t.success_depth_fraction and not overload)
         out = self._out_of_workspace(state.pose)
-        terms = reward_terms(obs[10], state.wrench, action[3:], t)  # eq. (10)
+        terms = reward_terms(obs[t.dy_index], state.wrench, action[n:], t)  # eq. (10)
         overload_ends = overload and self.on_overload in OVERLOAD_ENDS_EPISODE
         terms["end"] = terminal_reward(success, overload_ends, out)  # eq. (11)
         terminated = success or out or overload_ends
@@ -156,20 +184,24 @@ class ImpedanceBackend:
     # --- sensing -----------------------------------------------------------------------------
     def _observation(self, state: RobotState, before: RobotState) -> np.ndarray:
         """Eq. (8): e, f, Δf, Δx, ξ (ξ counted only while the tip is between the walls, below the mouth)."""
-        x, y = state.pose[0], state.pose[1]
-        inside = abs(x) < 0.5 * self.task.hole_width_mm * 1e-3 and y < 0
-        depth = min(1.0, -y / self.task.hole_depth) if inside else 0.0
+        lateral, height = self._tip(state.pose)
+        depth = depth_fraction(self.task, lateral, height, self.task.hole_width_mm)
         return np.concatenate([state.reference - state.pose, state.wrench, state.wrench - before.wrench,
                                state.pose - before.pose, [depth]])
 
+    def _tip(self, pose: np.ndarray):
+        """(lateral, height) of the tip (the pose's position) against the nominal axis and mouth: lateral a
+        float planar, (x, z) spatial [m]."""
+        return (pose[0] if self.task.dofs == "planar" else pose[[0, 2]]), pose[1]
+
     def _out_of_workspace(self, pose: np.ndarray) -> bool:
-        t = self.task
-        return bool(abs(pose[0]) > t.workspace_lateral_mm * 1e-3 or pose[1] > t.workspace_above_mm * 1e-3
-                    or abs(pose[2]) > math.radians(t.workspace_angle_deg))
+        lateral, height = self._tip(pose)
+        return out_of_workspace(self.task, lateral, height, pose)
 
     def _info(self, obs: np.ndarray, state: RobotState) -> dict:
+        depth_mm = float(obs[self.task.xi_index] * self.task.hole_depth_mm)
         return {"success": False, "overload": False, "out_of_workspace": False, "lppr_active": False,
-                "clipped": False, "sim_error": None, "depth_mm": float(obs[12] * self.task.hole_depth_mm),
+                "clipped": False, "sim_error": None, "depth_mm": depth_mm,
                 "pose": state.pose, "reference": state.reference, "stiffness": state.stiffness,
                 "wrench": state.wrench, "reward_terms": {}}
 
