@@ -6,17 +6,24 @@ deep slot (paper §IV.A), simulated quasi-statically in MuJoCo. Each step the ag
 reference pose and chooses the stiffness (eq. 2); the robot settles; the spring wrench is
 sensed. Registered as ``vcskill/PegInHole2D-v0``.
 
+The same class runs the spatial task (``TaskConfig(dofs="spatial")``, issue 21): a square peg 23.00 in a
+23.04 mm square hole (``vcskill/PegInHole3D-v0``) or a round one, ⌀ 23.00 in ⌀ 23.04 mm
+(``vcskill/RoundPegInHole3D-v0``), on six DOFs (x, y, z, r_x, r_y, r_z; y vertical, sim/model3d.py).
+Every space below has one entry per DOF of the task (docs/task.md, "3D").
+
 ## Action Space
 ``[Δx_d, Δy_d, Δw_d, k_x, k_y, k_w]`` (eq. 2), limited by eq. (3): |Δx_d|, |Δy_d| ≤ 1 mm,
 |Δw_d| ≤ 2°, k ∈ [0, (4000 N/m, 4000 N/m, 200 N·m/rad)]. Normalized (default): [-1, 1]^6 with
 Δ/Δ^Lmt and 2k/k^Lmt − 1. Out-of-range actions are clipped and ``info["clipped"]`` is set;
-NaN/inf or a wrong shape raise ``ValueError``.
+NaN/inf or a wrong shape raise ``ValueError``. Spatial: [Δx_d (6), k (6)] with the translations'
+limits on x, y, z and the rotation's on r_x, r_y, r_z, [-1, 1]^12.
 
 ## Observation Space
 13 numbers (eq. 8): e = x_d − x (3), f = K e (3), Δf (3), Δx (3), ξ = depth/H (1).
 Normalized (default): e by f^Lmt/k^Lmt, f and Δf by f^Lmt, Δx by Δx^Lmt, ξ as is. Optionally, for
 the learner only: the measured tilt w (``observe_tilt``) and the measured lateral tip position
 against the nominal hole axis (``observe_position``), in that order (``task.extra_obs_index``).
+Spatial: the same blocks over six DOFs, 25 numbers (no extras).
 
 ## Rewards
 Eq. (10) with (w_dis, w_f, w_stf) = (1, 1, 0.1) plus r_end of eq. (11); the terms are in
@@ -29,7 +36,9 @@ the reference on the pose (zero force). A fresh start also draws the cell's per-
 (sensor bias, stiffness error, hole-axis angle, the fields of ``TaskConfig.randomize``); the reset's
 ``info["cell"]`` reports them with the offset (docs/task.md, "The cell"). After an overload in
 ``on_overload="recover"`` mode, the next reset starts from the LPPR-recovered state instead (§II.C);
-in "restart" mode it starts fresh.
+in "restart" mode it starts fresh. Spatial: a tilt θ ~ U(−3°, 3°) about a horizontal axis in a uniformly
+random direction (``"direction_deg"``), offsets in x and z (``"offset_mm"``, ``"offset_z_mm"``), and for
+the square peg a yaw ~ U(−0.5°, 0.5°) (``"yaw_deg"``, TaskConfig.yaw_range_deg).
 
 ## Episode End
 Terminated: ξ > 0.98 (success, +1); any |f_i| > f^Lmt_i (overload, −1; in "continue" mode an
@@ -54,10 +63,8 @@ from gymnasium import spaces
 
 from vcskill.reward import is_overload, reward_terms, terminal_reward
 from vcskill.safety import lppr
-from vcskill.sim import PhysicsConfig, StiffnessRobot
+from vcskill.sim import PhysicsConfig, StiffnessRobot, physics_for
 from vcskill.task import (
-    ACT_DIM,
-    ACTION_NAMES,
     GEOMETRY_FIELDS,
     TaskConfig,
     denormalize_action,
@@ -102,18 +109,19 @@ class PegInHoleEnv(gym.Env):
         self.normalized = normalized
         self.on_overload = on_overload
         self.render_mode = render_mode
-        self.robot = StiffnessRobot(self.task, physics)
+        self.robot = make_robot(self.task, physics)
         self.cell = self.task
         """The cell of the current episode: the task with its randomized fields drawn (TaskConfig.randomize)."""
         self._robots = {_geometry_key(self.task): self.robot}  # compiled cells, the latest used last
-        self._bias = np.zeros(3)
-        self._cell_info = _cell_info(0.0, 0.0, np.zeros(3), np.zeros(3), {})
+        n = self.task.n_dof
+        self._bias = np.zeros(n)
+        self._cell_info = _cell_info(0.0 if n == 3 else [0.0, 0.0], 0.0, np.zeros(n), np.zeros(n), {})
         self.dtype = np.dtype(dtype)
         self._make_spaces()
         self._steps = 0
-        self._prev_pose = np.zeros(3)
-        self._prev_wrench = np.zeros(3)
-        self._last_wrench = np.zeros(3)
+        self._prev_pose = np.zeros(n)
+        self._prev_wrench = np.zeros(n)
+        self._last_wrench = np.zeros(n)
         self._pending_overload = False  # the last step overloaded: LPPR acts next
         self._recoveries_in_a_row = 0
         self._last_info: dict = {}
@@ -123,36 +131,34 @@ class PegInHoleEnv(gym.Env):
 
     # --- action conversion ------------------------------------------------------
     def encode_action(self, physical_action: np.ndarray) -> np.ndarray:
-        """A physical action (6,) in this env's action space (normalized or not)."""
+        """A physical action (2n,) in this env's action space (normalized or not)."""
         physical_action = np.asarray(physical_action, dtype=float)
         return (normalize_action(physical_action, self.task) if self.normalized else physical_action).astype(
             self.dtype
         )
 
     def decode_action(self, action) -> tuple[np.ndarray, bool]:
-        """Validate and clip an action of this env's space; return (physical action (6,), clipped?)."""
+        """Validate and clip an action of this env's space; return (physical action (2n,), clipped?)."""
         return decode_action(action, self.task, self.normalized, self.action_space)
 
     # --- geometry of the state ------------------------------------------------------
-    def _tip_in_hole(self) -> tuple[float, float]:
+    def _tip_in_hole(self):
         """(lateral offset of the tip from the hole axis [m], height of the tip above the mouth [m]), in
-        the hole's frame: along its true axis when the hole is misaligned (TaskConfig.hole_axis_deg)."""
+        the hole's frame: along its true axis when the hole is misaligned (TaskConfig.hole_axis_deg).
+        Planar: the lateral offset is a float; spatial: an array (x, z)."""
         return self.robot.to_hole_frame(self.robot.tip_position)
 
     def _depth_fraction(self) -> float:
-        """ξ: insertion depth / H, counted only while the tip is inside the hole (eq. 8)."""
+        """ξ: insertion depth / H, counted only while the tip is inside the hole (eq. 8): laterally between
+        the walls (square: both lateral coordinates; round: the distance from the axis), below the mouth."""
         lateral, height = self._tip_in_hole()
-        inside = abs(lateral) < 0.5 * self.cell.hole_width_mm * 1e-3 and height < 0
-        return float(min(1.0, -height / self.task.hole_depth)) if inside else 0.0
+        return depth_fraction(self.task, lateral, height, self.cell.hole_width_mm)
 
     def _out_of_workspace(self) -> bool:
+        """The tip farther than workspace_lateral_mm from the hole's axis (spatial: in distance) or
+        workspace_above_mm above the mouth, or any rotational DOF beyond workspace_angle_deg."""
         lateral, height = self._tip_in_hole()
-        t = self.task
-        return bool(
-            abs(lateral) > t.workspace_lateral_mm * 1e-3
-            or height > t.workspace_above_mm * 1e-3
-            or abs(self.robot.pose[2]) > math.radians(t.workspace_angle_deg)
-        )
+        return out_of_workspace(self.task, lateral, height, self.robot.pose)
 
     def _sense(self, wrench: np.ndarray) -> np.ndarray:
         """What the force/torque sensor reads: the spring's true wrench, plus the episode's bias and noise."""
@@ -160,16 +166,16 @@ class PegInHoleEnv(gym.Env):
             wrench = wrench + self._bias
         if self.cell.force_noise_N <= 0:
             return wrench
-        sigma = self.cell.force_noise_N * np.array([1.0, 1.0, self.task.torque_limit_Nm / self.task.force_limit_xy_N])
+        sigma = self.cell.force_noise_N * self.task.wrench_scale
         return wrench + self.np_random.normal(0.0, sigma)
 
     @property
     def sensor_bias(self) -> np.ndarray:
-        """The episode's force/torque sensor bias [N, N, N·m] (TaskConfig.sensor_bias_N; zeros without)."""
+        """The episode's force/torque sensor bias per DOF [N or N·m] (TaskConfig.sensor_bias_N; zeros without)."""
         return self._bias.copy()
 
     def _observation(self, wrench: np.ndarray) -> np.ndarray:
-        """The 13-vector of eq. (8) in physical units."""
+        """The state of eq. (8) in physical units: e, f, Δf, Δx per DOF and ξ (13 planar, 25 spatial)."""
         pose = self.robot.pose
         e = self.robot.reference - pose
         return np.concatenate([e, wrench, wrench - self._prev_wrench, pose - self._prev_pose, [self._depth_fraction()]])
@@ -186,7 +192,12 @@ class PegInHoleEnv(gym.Env):
 
     # --- reset ------------------------------------------------------------------
     def _fresh_start(self, options: dict) -> dict:
+        if self.task.dofs == "spatial":
+            return self._fresh_start_spatial(options)
         t = self.task
+        spatial = [name for name in self.SPATIAL_OPTIONS if name in options]
+        if spatial:
+            raise ValueError(f"reset options {spatial} need a spatial task (TaskConfig.dofs = 'spatial')")
         if "angle_deg" in options:
             angle_deg = float(options["angle_deg"])
         else:
@@ -216,19 +227,45 @@ class PegInHoleEnv(gym.Env):
         self._recoveries_in_a_row = 0
         return {"start": "fresh", "angle_deg": angle_deg, "offset_mm": offset_mm}
 
-    def _draw_cell(self, offset_mm: float) -> float:
+    SPATIAL_OPTIONS = ("direction_deg", "offset_z_mm", "yaw_deg")
+    """Reset options of a spatial task besides angle_deg and offset_mm (the x offset)."""
+
+    def _fresh_start_spatial(self, options: dict) -> dict:
+        """A fresh 3D start (docs/task.md, "3D"): a tilt of signed magnitude θ ~ U(−a, a) about the horizontal
+        axis e × ŷ, e at ``direction_deg`` φ ~ U(0°, 180°) from +x toward +z (with the sign of θ: a uniformly
+        random direction); the hole offset (x, z), each ~ U(−r, r); for the square peg a yaw ψ ~ U(−y, y)
+        about the peg's axis (R = R_tilt R_y(ψ)); the peg's lowest point ``start_gap_mm`` above the mouth, the
+        tip above the nominal axis, the reference on the pose. Options fix each: angle_deg, direction_deg,
+        offset_mm (x), offset_z_mm, yaw_deg."""
+        t = self.task
+        start = draw_spatial_start(t, options, self.np_random)
+        offset = [start["offset_mm"], start["offset_z_mm"]]
+        self._draw_cell(offset)
+        t = self.cell
+        angles = spatial_start_angles(start)
+        self.robot.set_hole_offset(np.array(offset) * 1e-3)
+        tip = np.array([0.0, spatial_start_height(t, angles), 0.0])
+        self.robot.place(self.robot.pose_for_tip(tip, angles), 0.5 * t.stiffness_limit)
+        if t.start_reference == "axis":
+            reference = self.robot.reference.copy()
+            reference[t.rotational] = 0.0
+            self.robot.set_reference(reference)
+        self._recoveries_in_a_row = 0
+        return {"start": "fresh", **start}
+
+    def _draw_cell(self, offset_mm) -> float:
         """Draw this episode's cell (TaskConfig.randomize, hole axis, stiffness error, sensor bias) from
         np_random, in that order, each only when configured (a task without them draws nothing), apply
         it to the robot and return the hole's angle [rad]."""
         t = self.task
         drawn = {name: float(self.np_random.uniform(*t.randomize[name])) for name in sorted(t.randomize)}
         angle_deg = float(self.np_random.uniform(-t.hole_axis_deg, t.hole_axis_deg)) if t.hole_axis_deg > 0 else 0.0
-        error = np.zeros(3)
+        n = t.n_dof
+        error = np.zeros(n)
         if t.stiffness_error > 0:
-            error = self.np_random.uniform(-t.stiffness_error, t.stiffness_error, 3)
+            error = self.np_random.uniform(-t.stiffness_error, t.stiffness_error, n)
         if t.sensor_bias_N > 0:
-            scale = np.array([1.0, 1.0, t.torque_limit_Nm / t.force_limit_xy_N])
-            self._bias = self.np_random.uniform(-t.sensor_bias_N, t.sensor_bias_N, 3) * scale
+            self._bias = self.np_random.uniform(-t.sensor_bias_N, t.sensor_bias_N, n) * t.wrench_scale
         if drawn:
             self.cell = t.replace(randomize={}, **drawn)
             self._use_cell(self.cell)
@@ -247,7 +284,7 @@ class PegInHoleEnv(gym.Env):
         key = _geometry_key(cell)
         robot = self._robots.pop(key, None)
         if robot is None:
-            robot = StiffnessRobot(cell, self.robot.physics)
+            robot = make_robot(cell, self.robot.physics)
             while len(self._robots) >= MAX_CACHED_CELLS:
                 self._robots.pop(next(iter(self._robots)))
         self._robots[key] = robot
@@ -267,7 +304,7 @@ class PegInHoleEnv(gym.Env):
         before = self._last_wrench.copy()
         wrench = before
         rounds = 0
-        epsilon = np.ones(3)
+        epsilon = np.ones(self.task.n_dof)
         sim_error = None
         while rounds < MAX_LPPR_ROUNDS and is_overload(wrench, self.task).any():
             reference, epsilon, _ = lppr(self.robot.reference, self.robot.pose, wrench, self.task.force_limit)
@@ -299,7 +336,8 @@ class PegInHoleEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         options = dict(options or {})
-        fixed_start = "angle_deg" in options or "offset_mm" in options or options.get("fresh", False)
+        fixed_start = (any(name in options for name in ("angle_deg", "offset_mm", *self.SPATIAL_OPTIONS))
+                       or options.get("fresh", False))
         start_info: dict = {}
         if self.recovery_pending and not fixed_start and seed is None:
             start_info = self._recover()
@@ -336,7 +374,8 @@ class PegInHoleEnv(gym.Env):
         self._pending_overload = False
         self._prev_pose = self.robot.pose
         self._prev_wrench = self._last_wrench
-        result = self.robot.step(reference + physical[:3], physical[3:])
+        n = t.n_dof
+        result = self.robot.step(reference + physical[:n], physical[n:])
         self._steps += 1
 
         sim_error = self._sim_error(result)
@@ -351,9 +390,9 @@ class PegInHoleEnv(gym.Env):
             event["inside_after_one"] = not bool(is_overload(wrench, t).any())
 
         overload = bool(is_overload(wrench, t).any()) and sim_error is None
-        success = obs[12] > t.success_depth_fraction and not overload
+        success = obs[t.xi_index] > t.success_depth_fraction and not overload
         out = self._out_of_workspace() and sim_error is None
-        terms = reward_terms(obs[10], wrench, physical[3:], t)  # eq. (10)
+        terms = reward_terms(obs[t.dy_index], wrench, physical[n:], t)  # eq. (10)
         overload_ends = overload and self.on_overload in OVERLOAD_ENDS_EPISODE
         terms["end"] = terminal_reward(success, overload_ends, out)  # eq. (11): r_end in terminal states
 
@@ -393,13 +432,13 @@ class PegInHoleEnv(gym.Env):
             "lppr_active": False,
             "sim_error": None,
             "clipped": clipped,
-            "depth_mm": float(obs[12] * self.task.hole_depth_mm),
+            "depth_mm": float(obs[self.task.xi_index] * self.task.hole_depth_mm),
             "pose": self.robot.pose,
             "reference": self.robot.reference.copy(),
             "stiffness": self.robot.stiffness.copy(),
             "wrench": np.asarray(wrench, dtype=float).copy(),
             "peak_wrench": np.asarray(peak, dtype=float).copy(),
-            "hole_offset_mm": self.robot.hole_offset * 1e3,
+            "hole_offset_mm": _offset_mm(self.robot.hole_offset),
             "reward_terms": {},
         }
 
@@ -407,29 +446,53 @@ class PegInHoleEnv(gym.Env):
     def render(self):
         if self.render_mode != "rgb_array":
             return None
+        if self.task.dofs == "spatial":
+            from vcskill.rendering import draw_frame3d
+
+            return draw_frame3d(self.cell, self.robot, self._last_info)
         from vcskill.rendering import draw_frame
 
         return draw_frame(self.cell, self.robot, self._last_info)
+
+
+def make_robot(task: TaskConfig, physics: PhysicsConfig | None = None):
+    """The compliant robot on the task's cell: the planar StiffnessRobot, or StiffnessRobot3D on the square
+    or round 3D cell (TaskConfig.dofs, shape); both the DOF-generic controller of sim/stiffness.py."""
+    if task.dofs == "planar":
+        return StiffnessRobot(task, physics)
+    from vcskill.sim.model3d import Cell3D
+    from vcskill.sim.robot3d import StiffnessRobot3D
+
+    return StiffnessRobot3D(task, Cell3D(shape=task.shape), physics or physics_for(task))
+
+
+def _offset_mm(offset):
+    """The hole offset [m] in mm for ``info``: a float (planar) or a list (x, z) (spatial)."""
+    if np.ndim(offset) == 0:
+        return offset * 1e3
+    return [float(v) * 1e3 for v in offset]
 
 
 def _geometry_key(task: TaskConfig) -> tuple:
     return tuple(getattr(task, name) for name in GEOMETRY_FIELDS)
 
 
-def _cell_info(offset_mm: float, hole_axis_deg: float, bias: np.ndarray, error: np.ndarray, drawn: dict) -> dict:
+def _cell_info(offset_mm, hole_axis_deg: float, bias: np.ndarray, error: np.ndarray, drawn: dict) -> dict:
     """The per-episode quantities of a fresh start (reset ``info["cell"]``): the hidden hole offset [mm]
-    and angle [deg], the sensor bias [N, N, N·m], the stiffness error ε and each randomized field."""
-    return {"offset_mm": float(offset_mm), "hole_axis_deg": float(hole_axis_deg),
+    (spatial: [x, z]) and angle [deg], the sensor bias per DOF [N or N·m], the stiffness error ε and each
+    randomized field."""
+    offset = float(offset_mm) if np.ndim(offset_mm) == 0 else [float(v) for v in offset_mm]
+    return {"offset_mm": offset, "hole_axis_deg": float(hole_axis_deg),
             "sensor_bias": [float(b) for b in bias], "stiffness_error": [float(e) for e in error], **drawn}
 
 
 # --- the env's spaces and action conversion, public for envs that get the task elsewhere (the robot bridge)
 def make_spaces(task: TaskConfig, normalized: bool, dtype) -> tuple[spaces.Box, spaces.Box]:
-    """(action space, observation space): the box of eq. (3) (normalized: [-1, 1]^6) and the
-    unbounded 13-vector of eq. (8) (with the measured tilt and lateral position appended under
-    TaskConfig.observe_tilt and observe_position: ``task.obs_dim`` entries)."""
+    """(action space, observation space): the box of eq. (3) (normalized: [-1, 1]^2n) and the
+    unbounded state of eq. (8), 4n + 1 entries (with the measured tilt and lateral position appended
+    under TaskConfig.observe_tilt and observe_position: ``task.obs_dim`` entries)."""
     if normalized:
-        action_space = spaces.Box(-1.0, 1.0, shape=(ACT_DIM,), dtype=dtype)
+        action_space = spaces.Box(-1.0, 1.0, shape=(task.act_dim,), dtype=dtype)
     else:
         action_space = spaces.Box(task.action_low.astype(dtype), task.action_high.astype(dtype), dtype=dtype)
     return action_space, spaces.Box(-np.inf, np.inf, shape=(task.obs_dim,), dtype=dtype)
@@ -437,16 +500,17 @@ def make_spaces(task: TaskConfig, normalized: bool, dtype) -> tuple[spaces.Box, 
 
 def decode_action(action, task: TaskConfig, normalized: bool, action_space: spaces.Box) -> tuple[np.ndarray, bool]:
     """Validate and clip an action of ``action_space`` (from :func:`make_spaces`); return
-    (physical action (6,), clipped?)."""
+    (physical action (2n,), clipped?)."""
+    dim = task.act_dim
     try:
         action = np.asarray(action, dtype=float)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"action must be a numeric array of shape ({ACT_DIM},): {exc}") from None
-    if action.shape != (ACT_DIM,):
-        raise ValueError(f"action must have shape ({ACT_DIM},), got {action.shape}")
+        raise ValueError(f"action must be a numeric array of shape ({dim},): {exc}") from None
+    if action.shape != (dim,):
+        raise ValueError(f"action must have shape ({dim},), got {action.shape}")
     bad = ~np.isfinite(action)
     if bad.any():
-        raise ValueError(f"action has non-finite entries: {[ACTION_NAMES[i] for i in np.flatnonzero(bad)]}")
+        raise ValueError(f"action has non-finite entries: {[task.action_names[i] for i in np.flatnonzero(bad)]}")
     low, high = action_space.low.astype(float), action_space.high.astype(float)
     clipped_action = np.clip(action, low, high)
     # float32 round-off of the bounds is not clipping
@@ -455,6 +519,79 @@ def decode_action(action, task: TaskConfig, normalized: bool, action_space: spac
     # exact physical bounds of eq. (3), whatever float32 did to the box
     physical = np.clip(physical, task.action_low, task.action_high)
     return physical, clipped
+
+
+# --- the geometry of a state and of a start, public for the robot backends (bridge/impedance.py) --------
+def depth_fraction(task: TaskConfig, lateral, height: float, hole_width_mm: float) -> float:
+    """ξ of eq. (8): depth / H while the tip is below the mouth and laterally inside the hole — planar
+    |lateral| < D/2; spatial square both |x|, |z| < D/2, round √(x² + z²) < D/2 — else 0. ``lateral``: the tip
+    from the hole's axis (a float planar, (x, z) spatial) [m]; ``height`` above the mouth [m]."""
+    half = 0.5 * hole_width_mm * 1e-3
+    if task.dofs == "planar":
+        inside = abs(lateral) < half and height < 0
+    elif task.shape == "square":
+        inside = bool(np.all(np.abs(lateral) < half)) and height < 0
+    else:
+        inside = math.hypot(lateral[0], lateral[1]) < half and height < 0
+    return float(min(1.0, -height / task.hole_depth)) if inside else 0.0
+
+
+def out_of_workspace(task: TaskConfig, lateral, height: float, pose: np.ndarray) -> bool:
+    """The allowable workspace's exit (§III.A): the tip farther than workspace_lateral_mm from the hole's axis
+    (spatial: the distance in the lateral plane), higher than workspace_above_mm above the mouth, or any
+    rotational DOF of ``pose`` beyond workspace_angle_deg."""
+    distance = abs(lateral) if task.dofs == "planar" else math.hypot(lateral[0], lateral[1])
+    return bool(
+        distance > task.workspace_lateral_mm * 1e-3
+        or height > task.workspace_above_mm * 1e-3
+        or np.max(np.abs(pose[task.rotational])) > math.radians(task.workspace_angle_deg)
+    )
+
+
+def draw_spatial_start(task: TaskConfig, options: dict, rng: np.random.Generator) -> dict:
+    """A spatial start's parameters (docs/task.md, "3D"), each from ``options`` or drawn from ``rng`` in this
+    order: angle_deg θ ~ U(−a, a), direction_deg φ ~ U(0°, 180°), offset_mm and offset_z_mm ~ U(−r, r), and
+    for the square peg yaw_deg ~ U(−y, y) (round: 0). ValueError for a start outside the workspace."""
+
+    def option(name, low, high):
+        value = float(options[name]) if name in options else float(rng.uniform(low, high))
+        if not math.isfinite(value):
+            raise ValueError(f"{name} must be finite, got {value}")
+        return value
+
+    a, r = task.train_angle_range_deg, task.hole_offset_range_mm
+    angle_deg = option("angle_deg", -a, a)
+    direction_deg = option("direction_deg", 0.0, 180.0)
+    offset = [option("offset_mm", -r, r), option("offset_z_mm", -r, r)]
+    yaw_deg = option("yaw_deg", -task.yaw_range_deg, task.yaw_range_deg) if task.shape == "square" else 0.0
+    if abs(angle_deg) >= task.workspace_angle_deg or abs(yaw_deg) >= task.workspace_angle_deg:
+        raise ValueError(f"angle_deg and yaw_deg must be inside ±{task.workspace_angle_deg}°, "
+                         f"got {angle_deg}, {yaw_deg}")
+    if math.hypot(*offset) >= task.workspace_lateral_mm:
+        raise ValueError(f"the offset (offset_mm, offset_z_mm) must be inside {task.workspace_lateral_mm} mm, "
+                         f"got {offset}")
+    if task.shape == "round" and options.get("yaw_deg", 0.0) != 0.0:
+        raise ValueError("yaw_deg: the round peg has no yaw error (its cell is symmetric about the axis)")
+    return {"angle_deg": angle_deg, "offset_mm": offset[0], "direction_deg": direction_deg,
+            "offset_z_mm": offset[1], "yaw_deg": yaw_deg}
+
+
+def spatial_start_angles(start: dict) -> np.ndarray:
+    """The hinge angles (3,) of a spatial start: the tilt θ about e × ŷ (e at φ), after the yaw ψ about the peg's
+    axis, R = R_tilt R_y(ψ)."""
+    from vcskill.sim.probes3d import tilt_angles
+    from vcskill.sim.robot3d import angles_from_matrix, rotation_matrix
+
+    R = rotation_matrix(tilt_angles(math.radians(start["angle_deg"]), math.radians(start["direction_deg"])))
+    return angles_from_matrix(R @ rotation_matrix([0.0, math.radians(start["yaw_deg"]), 0.0]))
+
+
+def spatial_start_height(task: TaskConfig, angles: np.ndarray) -> float:
+    """Tip height [m] at which the lowest point of the filleted 3D peg (its analytic support,
+    probes3d.peg_support) is ``start_gap_mm`` above the mouth, at hinge angles ``angles``."""
+    from vcskill.sim.probes3d import peg_support
+
+    return peg_support(task, task.shape, np.zeros(3), angles, np.array([0.0, -1.0, 0.0])) + task.start_gap_mm * 1e-3
 
 
 def start_height(task: TaskConfig, w: float) -> float:

@@ -100,6 +100,8 @@ class SearchGuide:
         if pressed_N >= press_N:
             raise ValueError(f"pressed_N ({pressed_N}) must lie below press_N ({press_N}): the guide's own "
                              "press must count as pressed")
+        if task.dofs != "planar":
+            raise ValueError("the search guide is planar (it slides along x): TaskConfig.dofs must be 'planar'")
         stiffness = np.asarray(stiffness, dtype=float)
         limit = task.stiffness_limit
         if stiffness.shape != (3,) or not (np.all(stiffness[:2] > 0) and stiffness[2] >= 0
