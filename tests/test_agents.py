@@ -153,7 +153,7 @@ def test_a_policy_saved_with_the_flat_config_loads_as_the_same_recipe():
         {"run": {"eval_every": 0, "freeze_actor": False, "keep_best_policy": False}})
 
 
-def test_the_config_has_at_most_30_fields_in_groups_that_reload():
+def test_the_config_has_at_most_33_fields_in_groups_that_reload():
     import dataclasses
 
     from vcskill.agents.config import GROUPS
@@ -161,9 +161,53 @@ def test_the_config_has_at_most_30_fields_in_groups_that_reload():
     config = TrainConfig()
     top = [f.name for f in dataclasses.fields(config) if f.name not in GROUPS]
     nested = [f for group in GROUPS.values() for f in dataclasses.fields(group)]
-    assert len(top) + len(nested) <= 32  # 30 after issue 19; + guide.model (issue 23), guide.search (issue 20)
+    # 30 after issue 19; + guide.model (issue 23), guide.search and run.plateau_patience (issue 20)
+    assert len(top) + len(nested) <= 33
     text = config.to_toml()
     assert all(f"[{name}]" in text for name in (*GROUPS, "task")) and TrainConfig.from_toml(text) == config
+
+
+def test_the_plateau_freeze_restores_the_best_actor_once_it_drifts_below_it():
+    """Evaluations 0.5, 0.8, 0.7, 0.6 with patience 2: nothing happens until two evaluations in a row
+    fall below the best (0.8 ≥ PLATEAU_LEVEL); then the actor and its target hold exactly the best
+    evaluation's weights and no longer learn, while the critic keeps its own."""
+    import types
+
+    import torch as th
+
+    from vcskill.agents.callbacks import ActorFreeze, BestPolicy
+    from vcskill.agents.runlog import EpisodeRecord
+
+    policy = th.nn.ModuleDict({name: th.nn.Linear(2, 2) for name in ("actor", "actor_target", "critic")})
+    keeper = BestPolicy()
+    trainer = types.SimpleNamespace(model=types.SimpleNamespace(policy=policy, actor_learning_rate=1e-3),
+                                    records=[])
+    trainer.best = None
+    freeze = ActorFreeze(plateau_patience=2)
+    snapshots = {}
+    for episode, success in zip((5, 10, 15, 20), (0.5, 0.8, 0.7, 0.6), strict=True):
+        with th.no_grad():
+            for p in policy.parameters():
+                p.add_(1.0)  # the learner moves every parameter between evaluations
+        record = EpisodeRecord(episode=episode, episode_return=0.0, length=1, success=False, overloads=0,
+                               lppr_events=0, action_source="actor", mpc_steps=0, actor_steps=1, stored=1,
+                               skipped=0, synthetic=0, start="fresh", out_of_workspace=False, total_steps=episode,
+                               eval_success=success)
+        trainer.records.append(record)
+        freeze.on_episode_end(trainer, record)
+        keeper.on_episode_end(trainer, record)
+        trainer.best = keeper.best
+        snapshots[episode] = {k: v.clone() for k, v in policy.state_dict().items()}
+        if episode < 20:
+            assert trainer.model.actor_learning_rate > 0
+    assert trainer.model.actor_learning_rate == 0
+    state = policy.state_dict()
+    for key in state:
+        if key.startswith("actor"):  # actor and actor_target: the weights evaluated at 0.8 (episode 10)
+            assert th.equal(state[key], snapshots[10][key])
+        else:  # the critic is not touched
+            assert th.equal(state[key], snapshots[20][key])
+    assert keeper.best["episode"] == 10
 
 
 # --- the learners -------------------------------------------------------------------------------

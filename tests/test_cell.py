@@ -52,6 +52,32 @@ def test_the_sensor_bias_is_in_the_observed_wrench_and_not_in_the_physics():
     assert np.abs(plain.robot.contact_wrench()).max() > 1.0  # the steps did touch
 
 
+@pytest.mark.parametrize("noise", [0.0, 1.0])
+def test_the_sensor_tare_takes_the_bias_off_at_the_fresh_start(noise):
+    """With the tare a biased sensor reads the true wrench: without noise the observations equal the
+    unbiased env's exactly; with noise what is left is the tare's own error, the mean of 100 noisy
+    readings (σ/10), constant over the episode."""
+    plain, tared = _env(force_noise_N=noise), _env(sensor_bias_N=3.0, tare_sensor=True, force_noise_N=noise)
+    start = {"angle_deg": 1.0, "offset_mm": 0.3}
+    plain.reset(seed=3, options=start)
+    _, info = tared.reset(seed=3, options=start)
+    assert np.all(np.array(info["cell"]["sensor_bias"]) != 0)
+    left = tared.sensor_bias - tared._tare
+    if noise == 0:
+        assert np.array_equal(left, np.zeros(3))
+    else:
+        sigma = noise * np.array([1.0, 1.0, 5.0 / 40.0]) / 10.0
+        assert np.all(np.abs(left) < 4 * sigma) and np.all(left != 0)
+    rng = np.random.default_rng(0)
+    for _ in range(8):
+        action = np.array([rng.uniform(-2e-4, 2e-4), -0.6e-3, 0.0, 1000.0, 2000.0, 5.0])
+        a, *_ = plain.step(action)
+        b, *_ = tared.step(action)
+        assert np.array_equal(plain.robot.pose, tared.robot.pose)
+        if noise == 0:
+            np.testing.assert_allclose(b, a, rtol=0, atol=1e-12)
+
+
 def test_overload_acts_on_the_sensed_wrench():
     """A spring pressing the peg on the table with a true 38 N is within the 40 N limit; a sensor that
     reads 3 N more overloads — what a robot has is its sensor."""

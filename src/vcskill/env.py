@@ -66,6 +66,7 @@ from vcskill.safety import lppr
 from vcskill.sim import PhysicsConfig, StiffnessRobot, physics_for
 from vcskill.task import (
     GEOMETRY_FIELDS,
+    TARE_SAMPLES,
     TaskConfig,
     denormalize_action,
     normalize_action,
@@ -115,6 +116,8 @@ class PegInHoleEnv(gym.Env):
         self._robots = {_geometry_key(self.task): self.robot}  # compiled cells, the latest used last
         n = self.task.n_dof
         self._bias = np.zeros(n)
+        self._tare = np.zeros(n)
+        """What the sensor tare took off at the last fresh start (TaskConfig.tare_sensor)."""
         self._cell_info = _cell_info(0.0 if n == 3 else [0.0, 0.0], 0.0, np.zeros(n), np.zeros(n), {})
         self.dtype = np.dtype(dtype)
         self._make_spaces()
@@ -164,6 +167,8 @@ class PegInHoleEnv(gym.Env):
         """What the force/torque sensor reads: the spring's true wrench, plus the episode's bias and noise."""
         if self.task.sensor_bias_N > 0:
             wrench = wrench + self._bias
+        if self.task.tare_sensor:
+            wrench = wrench - self._tare
         if self.cell.force_noise_N <= 0:
             return wrench
         sigma = self.cell.force_noise_N * self.task.wrench_scale
@@ -276,6 +281,9 @@ class PegInHoleEnv(gym.Env):
             self.robot.set_hole_angle(angle)
         if t.stiffness_error > 0:
             self.robot.set_stiffness_error(error)
+        if t.tare_sensor:  # in free space, the reference on the pose: the readings are bias + noise
+            noise = self.cell.force_noise_N * t.wrench_scale / math.sqrt(TARE_SAMPLES)
+            self._tare = self._bias + (self.np_random.normal(0.0, noise) if self.cell.force_noise_N > 0 else 0.0)
         self._cell_info = _cell_info(offset_mm, angle_deg, self._bias, error, drawn)
         return angle
 
@@ -293,6 +301,8 @@ class PegInHoleEnv(gym.Env):
     def __setstate__(self, state: dict) -> None:
         # an env pickled (a training checkpoint) before the cell was configurable: the nominal cell
         self.__dict__.update(state)
+        if "_tare" not in state:  # pickled before the sensor tare
+            self._tare = np.zeros(len(self._bias)) if "_bias" in state else np.zeros(3)
         if "cell" not in state:
             self.cell = self.task
             self._robots = {_geometry_key(self.task): self.robot}

@@ -30,6 +30,8 @@ OBS_SLICES = {
 }
 OBS_DIM = 13
 EXTRA_OBS = ("tilt", "position")
+TARE_SAMPLES = 100
+"""Readings averaged by the sensor tare (TaskConfig.tare_sensor): 0.1 s at 1 kHz."""
 """Entries a TaskConfig may append to observation (8), for the learner only, in this order after the
 13: the measured tilt (``observe_tilt``) and the measured lateral tip position (``observe_position``)."""
 ACT_DIM = 6
@@ -167,6 +169,10 @@ class TaskConfig:
     """Force/torque sensor bias range b: per fresh start each DOF's bias is drawn from U(−b, b) (the
     torque's scaled by torque_limit/force_limit) and added to the sensed wrench only — never to the
     physics. Not observed."""
+    tare_sensor: bool = False
+    """Zero the force/torque sensor at every fresh start, in free space with the reference on the
+    pose (what a real cell does before an insertion): the episode's readings have the average of
+    TARE_SAMPLES readings (bias + noise) taken off. A recovered start keeps the last tare."""
     stiffness_error: float = 0.0
     """Stiffness-tracking error range e: per fresh start ε_i ~ U(−e, e) per DOF, and the robot realizes
     K(1 + ε) where the learner commands K. The sensed wrench is the realized spring wrench."""
@@ -226,8 +232,9 @@ class TaskConfig:
             raise ConfigError("observe_tilt", f"must be true or false, got {self.observe_tilt!r}")
         if self.workspace_angle_deg >= 90:
             raise ConfigError("workspace_angle_deg", "must be below 90°")
-        if not isinstance(self.observe_position, bool):
-            raise ConfigError("observe_position", f"must be true or false, got {self.observe_position!r}")
+        for name in ("observe_position", "tare_sensor"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(name, f"must be true or false, got {getattr(self, name)!r}")
         if self.stiffness_error >= 1:
             raise ConfigError("stiffness_error", "must be below 1 (the realized stiffness K(1 + ε) stays ≥ 0)")
         if self.hole_axis_deg >= 45:

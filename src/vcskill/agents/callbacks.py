@@ -72,15 +72,42 @@ class PeriodicEvaluation:
         return outcomes, first_obs, returns
 
 
+PLATEAU_LEVEL = 0.8
+"""The plateau freeze acts only once the best evaluation reached this: below it a learner is still
+finding the skill (the robust preset's runs sit at 0.3–0.5 before they learn)."""
+
+
 class ActorFreeze:
     """Once a periodic evaluation reaches 1.0 (every start inserted), the actor's learning rate is 0.
 
     1.0 was chosen over 0.9 on tuning seeds 100–109 (10/10 seeds insert from every θ ∈ −3…3°
-    against 9/10; docs/agents.md). SAC's entropy coefficient keeps its own rate."""
+    against 9/10; docs/agents.md). SAC's entropy coefficient keeps its own rate.
+
+    **The plateau freeze** (``plateau_patience`` > 0; runs before :class:`BestPolicy`, whose best it
+    reads): once the best evaluation is ≥ PLATEAU_LEVEL and ``plateau_patience`` evaluations in a row
+    since it fell below it, the actor (and its target) get the best evaluated weights back and the
+    rate goes to 0. Its state is the records and the best policy, so a resumed run does the same."""
+
+    def __init__(self, plateau_patience: int = 0):
+        self.plateau_patience = int(plateau_patience)
 
     def on_episode_end(self, trainer, record: EpisodeRecord) -> None:
-        if record.eval_success is not None and record.eval_success >= 1.0 and trainer.model.actor_learning_rate > 0:
+        if record.eval_success is None or trainer.model.actor_learning_rate <= 0:
+            return
+        if record.eval_success >= 1.0:
             trainer.model.actor_learning_rate = 0.0
+        elif self.plateau_patience and self._plateaued(trainer):
+            best = trainer.best
+            actor = {k: v for k, v in best["weights"].items() if k.startswith(("actor.", "actor_target."))}
+            trainer.model.policy.load_state_dict(actor, strict=False)
+            trainer.model.actor_learning_rate = 0.0
+
+    def _plateaued(self, trainer) -> bool:
+        best = trainer.best
+        if best is None or best["eval_success"] < PLATEAU_LEVEL:
+            return False
+        since = [r.eval_success for r in trainer.records if r.eval_success is not None and r.episode > best["episode"]]
+        return len(since) >= self.plateau_patience and all(s < best["eval_success"] for s in since)
 
 
 class BestPolicy:

@@ -180,6 +180,11 @@ class RunConfig:
     freeze_actor: bool = True
     """Once a periodic evaluation inserts from every start, the actor's learning rate goes to 0
     (the critic keeps learning); false = the paper's constant rate."""
+    plateau_patience: int = 0
+    """With the freeze: once the best periodic evaluation is ≥ PLATEAU_LEVEL (0.8) and this many
+    evaluations in a row fall below it, the actor gets the best evaluated weights back and is frozen
+    (a learner that plateaus short of 1.0 does not drift; needs keep_best_policy; 0 = off, the
+    default's behaviour; docs/agents.md, "The plateau freeze")."""
     keep_best_policy: bool = True
     """The run delivers (policy.zip) the policy of its best periodic evaluation on the training-range
     starts (the latest among ties), not its last; the last is kept as final_policy.zip (paper: the last)."""
@@ -191,6 +196,10 @@ class RunConfig:
     def _validate(self, method: str) -> None:
         _integer(self, "run", "eval_every", 0)
         _integer(self, "run", "checkpoint_every", 1)
+        _integer(self, "run", "plateau_patience", 0)
+        if self.plateau_patience and not (self.freeze_actor and self.keep_best_policy):
+            raise ConfigError("run.plateau_patience", "restores the best evaluated weights and freezes the actor: "
+                              "needs run.freeze_actor and run.keep_best_policy")
         for name in ("freeze_actor", "keep_best_policy", "tensorboard"):
             _boolean(self, "run", name)
         if not self.eval_every:
@@ -379,10 +388,11 @@ PRESETS: dict[str, dict] = {
     # beyond the paper: a user's cell, not ours — a hole up to ±2 mm off, other clearances, an
     # imperfect controller and sensor (issue 20; docs/search.md, "Learning the search")
     "robust": {"task": {"observe_position": True, "hole_offset_range_mm": 2.0, "stiffness_error": 0.3,
-                        "hole_axis_deg": 1.0,
+                        "hole_axis_deg": 1.0, "tare_sensor": True,
                         "randomize": {"hole_width_mm": [23.02, 23.5], "force_noise_N": [0.0, 1.0]}},
                "guide": {"search": True, "episodes": 20},
-               "cloning": {"self_imitation": False, "guide_share": 0.5, "weight": 1.0}},
+               "cloning": {"self_imitation": False, "guide_share": 0.5, "weight": 1.0},
+               "run": {"plateau_patience": 2}},
 }
 
 #: preset name -> one line for --help: what it is and where it departs from the paper.
@@ -401,7 +411,8 @@ PRESET_HELP: dict[str, str] = {
     "robust": "the default trained on other cells: hole offsets of ±2 mm, clearance U(0.02, 0.5) mm, force noise "
               "U(0, 1) N, stiffness error ±30 %, hole axis ±1° per episode. Departs from the paper as the default, "
               "and: the lateral tip position as a 14th input, a memoryless search guide before the MPC for I = 20 "
-              "episodes with DAgger labels (cloning weight 1.0, share 0.5, no self-imitation)",
+              "episodes with DAgger labels (cloning weight 1.0, share 0.5, no self-imitation), the sensor tared at "
+              "every fresh start, the plateau freeze (patience 2)",
 }
 
 

@@ -189,7 +189,7 @@ def make_callbacks(config: TrainConfig, out_dir: Path, next_episode: int = 0, be
     evaluation.diagnostics.keep_until(next_episode)  # a resumed run drops rows past its checkpoint
     callbacks: list[EpisodeCallback] = [evaluation]
     if run.freeze_actor:
-        callbacks.append(ActorFreeze())
+        callbacks.append(ActorFreeze(run.plateau_patience))
     if run.keep_best_policy:
         callbacks.append(BestPolicy(best))
     return callbacks

@@ -39,6 +39,7 @@ METHOD_LABELS = {
     "mge-no-sym": "DDPG-MGE − symmetric actor",
     "mge-noise-0.2": "DDPG-MGE, actor σ 0.2",
     "mge-no-freeze": "DDPG-MGE − actor freeze",
+    "mge-plateau": "DDPG-MGE + plateau freeze (patience 2)",
     "mge-full": "DDPG-MGE, full-range preset (±9°, tilt input, upright guide)",
     "mge-robust": "DDPG-MGE, robust preset (other cells, position input, search guide)",
     "mge-9": "DDPG-MGE trained on ±9°",
@@ -60,8 +61,10 @@ VARIANTS = {"mge-no-eta": ("mge", {"guide": {"eta": "constant"}}),
             "mge-no-sym": ("mge", {"learner": {"symmetric_actor": False}}),
             "mge-noise-0.2": ("mge", {"learner": {"actor_noise_scale": 1.0}}),
             "mge-no-freeze": ("mge", {"run": {"freeze_actor": False}}),
+            "mge-plateau": ("mge", {"run": {"plateau_patience": 2}}),
             # past the training range (issue 12; docs/results.md)
-            "mge-full": ("mge", PRESETS["full-range"]), "mge-robust": ("mge", PRESETS["robust"]), "mge-9": ("mge", {"task": {"train_angle_range_deg": 9.0}}),
+            "mge-full": ("mge", PRESETS["full-range"]), "mge-9": ("mge", {"task": {"train_angle_range_deg": 9.0}}),
+            "mge-robust": ("mge", PRESETS["robust"]),
             "mge-axis": ("mge", {"task": {"start_reference": "axis"}}),
             # the paper's two claims as learning ablations (issue 23; docs/results.md "The paper's
             # claims, as learning results"): they stay even where measured worse, as they measure a claim
