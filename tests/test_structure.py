@@ -186,3 +186,13 @@ def test_render_contact_sheet_is_side_by_side(tmp_path):
     assert sheet.shape[0] == frame.shape[0] and sheet.shape[1] == 3 * frame.shape[1]
     gif = Image.open(tmp_path / "episode.gif")
     assert gif.n_frames == len(list(tmp_path.glob("step_*.png"))) > 3
+
+
+def test_every_command_prints_its_help(capsys):
+    """`vcskill COMMAND --help` renders for every command (a '%' in a help text once broke `train --help`)."""
+    from vcskill.cli import COMMANDS, main
+
+    for name in COMMANDS:
+        with pytest.raises(SystemExit) as exit_:
+            main([name, "--help"])
+        assert exit_.value.code == 0 and "usage: vcskill" in capsys.readouterr().out, name

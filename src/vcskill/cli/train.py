@@ -45,7 +45,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--token", help="the robot's access token (default: $VCSKILL_ROBOT_TOKEN; never saved)")
     parser.add_argument("--preset", choices=list(PRESET_HELP), metavar="NAME",
                         help="the recipe the run starts from (default: 'default'); --config fields go over it. "
-                             + "; ".join(f"'{name}': {text}" for name, text in PRESET_HELP.items())
+                             + "; ".join(f"'{name}': {text}" for name, text in PRESET_HELP.items()).replace("%", "%%")
                              + ". Every departure and its measurement: docs/agents.md")
     parser.add_argument("--task", action="append", default=[], metavar="FIELD=VALUE",
                         help="train on your cell: set a TaskConfig field (repeatable, TOML value, over --config "
