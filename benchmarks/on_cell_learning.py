@@ -1,7 +1,8 @@
 """Learning on the user's cell (issue 20, item 5): train on a cell of the robustness suite, evaluate there.
 
 For every (cell, method, seed): a training run on exactly that cell (``experiments.cells.cell_task``:
-the nominal cell with the cell's fields; a preset's own ranges are replaced), then its delivered
+the nominal cell with the cell's fields; a preset's own ranges and per-episode draws are replaced,
+its observation, recipe and sensor tare kept), then its delivered
 policy on held-out starts of the same cell (Table II protocol at 0–3°, one mirror pair per angle,
 seeds TABLE2_SEED_OFFSET + seed: not the run's 10 evaluation starts). Runs are cached under
 OUT/runs/<cell>/<method>/seed-N, so an interrupted study resumes. Prints and writes on_cell.md/.csv:
@@ -20,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vcskill.experiments.cells import NOMINAL_CELL, ROBUSTNESS_ANGLES, parse_cells
+from vcskill.experiments.cells import ROBUSTNESS_ANGLES, parse_cells
 from vcskill.experiments.learning import METHOD_LABELS
 from vcskill.experiments.sweep import Job, run_sweep
 
@@ -32,7 +33,7 @@ def slug(name: str) -> str:
 def jobs_for(cells: dict[str, dict], methods: list[str], seeds: list[int], episodes: int) -> list[Job]:
     return [Job(f"{slug(cell)}/{method}/seed-{seed}", "vcskill.experiments.learning:training_job",
                 {"method": method, "seed": seed, "episodes": episodes, "eval_every": 5,
-                 "angles": list(ROBUSTNESS_ANGLES), "overrides": {"task": {**NOMINAL_CELL, **changes}}},
+                 "angles": list(ROBUSTNESS_ANGLES), "cell": changes},
                 cost=120.0)
             for cell, changes in cells.items() for method in methods for seed in seeds]
 

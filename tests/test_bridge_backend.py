@@ -169,3 +169,16 @@ def test_the_impedance_backend_applies_lppr_on_overload(mode):
             _, _, _, _, info = env.step(np.array([0.0, 0.0, 0.0, 4000.0, 4000.0, 100.0]))
             assert info["lppr_active"] and math.isclose(info["wrench"][1], 40.0**2 / force, rel_tol=1e-9)
         env.close()
+
+
+@pytest.mark.parametrize("field, value", [("sensor_bias_N", 1.0), ("randomize", {"friction": (0.1, 0.4)}),
+                                          ("observe_position", True), ("tare_sensor", True)])
+def test_a_real_robot_refuses_the_simulated_cell_and_its_sensor_tare(field, value):
+    """A real robot's imperfections are real, and it zeroes its own sensor: the simulator's fields are
+    an error naming them, not a silently different task."""
+    from vcskill.bridge.impedance import check_real_robot_task
+    from vcskill.task import ConfigError, TaskConfig
+
+    check_real_robot_task(TaskConfig())
+    with pytest.raises(ConfigError, match=field):
+        check_real_robot_task(TaskConfig(**{field: value}))

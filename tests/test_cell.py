@@ -392,3 +392,16 @@ def test_robustness_summary_counts_each_sign_of_tilt():
     assert row["trials"] == 5 and row["success"] == 0.8 and row["overload_rate"] == 0.2
     assert row["success_plus"] == 1.0 and row["success_minus"] == 0.5
     assert "0.80 (worse sign 0.50)" in markdown([row], ["friction 0.6"], ["m"], {})
+
+
+def test_a_sweep_job_on_a_cell_trains_on_exactly_that_cell():
+    """A preset's own ranges and draws (the robust preset randomizes clearance and noise) do not leak
+    into a run on a named cell (benchmarks/on_cell_learning.py); its observation and recipe stay."""
+    from vcskill.experiments.cells import CELLS, NOMINAL_CELL
+    from vcskill.experiments.learning import job_config
+
+    config = job_config({"method": "mge-robust", "seed": 0, "episodes": 5, "cell": CELLS["clearance 0.02 mm"]})
+    task = config.task
+    assert task.randomize == {} and task.hole_width_mm == 23.02 and task.force_noise_N == 0.0
+    assert all(getattr(task, k) == v for k, v in NOMINAL_CELL.items() if k not in ("hole_width_mm", "randomize"))
+    assert task.observe_position and task.tare_sensor and config.guide.search

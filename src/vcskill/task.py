@@ -30,10 +30,10 @@ OBS_SLICES = {
 }
 OBS_DIM = 13
 EXTRA_OBS = ("tilt", "position")
-TARE_SAMPLES = 100
-"""Readings averaged by the sensor tare (TaskConfig.tare_sensor): 0.1 s at 1 kHz."""
 """Entries a TaskConfig may append to observation (8), for the learner only, in this order after the
 13: the measured tilt (``observe_tilt``) and the measured lateral tip position (``observe_position``)."""
+TARE_SAMPLES = 100
+"""Readings averaged by the sensor tare (TaskConfig.tare_sensor): 0.1 s at 1 kHz."""
 ACT_DIM = 6
 ACTION_NAMES = ("dx_d", "dy_d", "dw_d", "k_x", "k_y", "k_w")
 """The planar action's entries, eq. (2): [Δx_d, Δy_d, Δw_d, k_x, k_y, k_w] (any task: ``action_names``)."""

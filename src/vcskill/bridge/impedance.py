@@ -55,6 +55,9 @@ def check_real_robot_task(task: TaskConfig) -> None:
     for name in ("observe_tilt", "observe_position"):
         if getattr(task, name):
             raise ConfigError(name, "the robot bridge carries observation (8) only (protocol version 1)")
+    if task.tare_sensor:
+        raise ConfigError("tare_sensor", "the simulator's tare; a real robot zeroes its force/torque sensor itself "
+                          "(its driver's bias command, in free space before each episode): set it false")
 
 
 @runtime_checkable

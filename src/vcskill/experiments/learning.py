@@ -73,16 +73,23 @@ VARIANTS = {"mge-no-eta": ("mge", {"guide": {"eta": "constant"}}),
 
 
 def job_config(params: dict):
-    """The TrainConfig of a sweep job: its variant over the default recipe, its overrides, no TensorBoard."""
+    """The TrainConfig of a sweep job: its variant over the default recipe, its overrides, no TensorBoard;
+    with ``params["cell"]`` (changes to the nominal cell, ``experiments.cells``) the task is exactly that
+    cell — a preset's own ranges and per-episode draws replaced, its observation and recipe kept."""
     from vcskill.agents.config import TrainConfig, merge_changes
 
     method, variant = VARIANTS.get(params["method"], (params["method"], {}))
     run = {"tensorboard": False, "eval_every": params.get("eval_every", 5)}
     if not run["eval_every"]:  # no evaluations: nothing for the freeze and the best policy to act on
-        run.update(freeze_actor=False, keep_best_policy=False)
+        run.update(freeze_actor=False, keep_best_policy=False, plateau_patience=0)
     changes = merge_changes(merge_changes(variant, params.get("overrides", {})),
                             {"method": method, "seed": params["seed"], "episodes": params["episodes"], "run": run})
-    return TrainConfig.from_preset("default", changes)
+    config = TrainConfig.from_preset("default", changes)
+    if params.get("cell") is not None:
+        from vcskill.experiments.cells import cell_task
+
+        config = config.replace(task=cell_task(config.task, params["cell"]))
+    return config
 
 
 def _trainer(params: dict, run_dir: Path):
