@@ -136,9 +136,10 @@ class GuideConfig:
     paper's claims, as learning results"."""
     search: bool = False
     """The search guide (agents/search.py) acts before the MPC while the peg is on the surface beside
-    the hole: it levels the peg, presses 2 N and sweeps towards the side the spring moment points to,
-    until the tip is 1 mm inside (docs/search.md); for a hole that is off by more than the clearance
-    lets passive compliance find, or a dry cell where the peg sticks on the edge. The robust preset."""
+    the hole: memoryless, it presses 2 N and leads the reference towards the side the spring moment
+    points to, until the tip is 1 mm inside (docs/search.md); for a hole that is off by more than the
+    clearance lets passive compliance find. Its labels teach with cloning.guide_share > 0. The robust
+    preset."""
     upright_above_deg: float = 0.0
     """The upright guide rotates the peg upright while its measured tilt exceeds this, before the MPC
     inserts, and labels every stored actor state beyond it with its rotation step (DAgger; needs

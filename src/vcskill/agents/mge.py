@@ -11,8 +11,8 @@ Beyond the paper, a guide can be a sequence (:class:`GuideSequence`): the first 
 a state acts in it. The full-range preset puts the :class:`UprightGuide` — rotate a peg tilted
 beyond what passive compliance can enter upright — before the MPC; it also labels the states the
 actor visits beyond its threshold with its rotation step (DAgger, Ross et al. 2011). The search
-guide (``vcskill.agents.search``) can stand between them: it sweeps for a hole that is not where the
-robot thinks it is.
+guide (``vcskill.agents.search``) can stand between them: it slides the peg along the edge towards a hole
+that is not where the robot thinks it is, and labels the actor's states it would handle.
 """
 
 from __future__ import annotations
