@@ -16,7 +16,6 @@ OUT/runs/<cell>/<method>/seed-N, so an interrupted study resumes. Prints and wri
 from __future__ import annotations
 
 import argparse
-import csv
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +23,8 @@ import numpy as np
 from vcskill.experiments.cells import ROBUSTNESS_ANGLES, parse_cells
 from vcskill.experiments.learning import METHOD_LABELS
 from vcskill.experiments.sweep import Job, run_sweep
+from vcskill.experiments.table1 import write_csv
+from vcskill.files import atomic_write_text
 
 
 def slug(name: str) -> str:
@@ -86,12 +87,9 @@ def main(argv: list[str] | None = None) -> int:
     text = markdown(rows)
     print(text)
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "on_cell.md").write_text(text)
+    atomic_write_text(args.out / "on_cell.md", text)  # a failed study never leaves a half-written table
     if rows:
-        with open(args.out / "on_cell.csv", "w", newline="") as handle:
-            writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
-            writer.writeheader()
-            writer.writerows(rows)
+        write_csv(args.out / "on_cell.csv", rows)
     return 0
 
 
