@@ -559,6 +559,8 @@ def test_train_and_evaluate_commands(tmp_path, capsys):
     assert main(["evaluate", str(out), "--angles", "0", "--task", "frictoin=0.6"]) == 2
     assert "frictoin" in capsys.readouterr().err
     assert main(["evaluate", str(out), "--angles", "0", "--cell", "friction 9"]) == 2
+    assert main(["evaluate", str(out), "--angles", "1", "--directions", "8"]) == 2  # planar: one tilt axis
+    assert "planar" in capsys.readouterr().err
 
 
 def test_task_changes_are_read_as_toml_values():

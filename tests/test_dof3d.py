@@ -23,7 +23,7 @@ from vcskill.agents.symmetry import (
 from vcskill.env import PegInHoleEnv
 from vcskill.models import KalmanLocalModel, SpringPrior
 from vcskill.reward import is_overload
-from vcskill.rollout import Start, transform_start
+from vcskill.rollout import Start, direction_starts, transform_start
 from vcskill.safety import lppr
 from vcskill.sim.robot3d import angles_from_matrix, rotation_matrix
 from vcskill.task import ConfigError, TaskConfig
@@ -205,6 +205,26 @@ def test_mirrored_start_is_the_x_mirror_of_the_start():
     assert math.degrees(math.acos(env.robot.axis[1])) == pytest.approx(2.0, abs=1e-9)  # the tilt's magnitude
     with pytest.raises(ValueError, match="spatial"):
         PegInHoleEnv().reset(options={"angle_deg": 1.0, "direction_deg": 10.0})
+
+
+def test_direction_starts_tilt_the_peg_evenly_around_the_axis_by_theta():
+    starts = direction_starts(SQUARE, [2.0], 8, 2, seed=3)
+    assert len(starts) == 16
+    azimuths = []
+    for start in starts[::2]:
+        env = PegInHoleEnv(SQUARE)
+        env.reset(seed=0, options=start.options())
+        axis = env.robot.axis
+        assert math.degrees(math.acos(axis[1])) == pytest.approx(2.0, abs=1e-9)
+        azimuths.append(math.degrees(math.atan2(axis[2], axis[0])))
+    steps = np.mod(np.diff(azimuths), 360.0)  # the peg leans 45° further round at every direction
+    assert np.allclose(steps, steps[0], atol=1e-6) and steps[0] in (pytest.approx(45.0), pytest.approx(315.0))
+    r = SQUARE.hole_offset_range_mm
+    assert all(abs(s.offset_mm) <= r and abs(s.offset_z_mm) <= r for s in starts)
+    with pytest.raises(ValueError, match="planar"):
+        direction_starts(TaskConfig(), [2.0], 8, 1, seed=0)
+    with pytest.raises(ValueError, match="0°"):
+        direction_starts(SQUARE, [0.0, 1.0], 8, 1, seed=0)
 
 
 def test_a_six_dof_robot_behind_the_bridge_announces_its_dofs_and_steps_like_the_local_env():

@@ -250,6 +250,30 @@ def _spatial_evaluation_starts(task: TaskConfig, count: int) -> list[Start]:
                   float(yaws[i]) if square else None) for i in range(count)]
 
 
+def direction_starts(task: TaskConfig, angles: Sequence[float], directions: int, trials: int,
+                     seed: int) -> list[Start]:
+    """Held-out spatial starts per tilt direction: for each tilt magnitude θ > 0 in ``angles`` and each of
+    ``directions`` evenly spaced directions φ_k = k · 360°/``directions``, ``trials`` seeded lateral hole
+    offsets (both horizontal directions, U(−r, r)) and, for the square peg, yaws. A tilt −θ at φ is +θ at
+    φ + 180°, so the directions carry the sign; 0° has no direction and is not drawn."""
+    if task.dofs != "spatial":
+        raise ValueError("direction_starts: a planar task has one tilt axis; use table2_starts")
+    if directions < 1 or trials < 1:
+        raise ValueError(f"directions and trials: must be ≥ 1, got {directions} and {trials}")
+    if any(not a > 0 for a in angles):
+        raise ValueError(f"angles: give tilt magnitudes > 0 (0° has no direction), got {list(angles)}")
+    rng = np.random.default_rng(seed)
+    r, y = task.hole_offset_range_mm, task.yaw_range_deg
+    starts = []
+    for angle in angles:
+        for k in range(directions):
+            for _ in range(trials):
+                offset, offset_z = rng.uniform(-r, r, size=2)
+                yaw = float(rng.uniform(-y, y)) if task.shape == "square" else None
+                starts.append(Start(float(angle), float(offset), 360.0 * k / directions, float(offset_z), yaw))
+    return starts
+
+
 def table2_starts(task: TaskConfig, angles: Sequence[float], trials: int, seed: int) -> list[Start]:
     """Table II starts: for each tilt magnitude θ in ``angles`` and each of ``trials`` seeded hidden
     offsets o ~ U(−r, r), the mirror pair (+θ, o), (−θ, −o). 2 · trials starts per angle."""

@@ -29,6 +29,7 @@ _EXPORTS = {
     "load_policy": "vcskill.agents.policy",
     "TrainedPolicy": "vcskill.agents.policy",
     "evaluate_angles": "vcskill.agents.evaluation",
+    "evaluate_directions": "vcskill.agents.evaluation",
     "evaluate_starts": "vcskill.agents.evaluation",
     "AngleSummary": "vcskill.agents.evaluation",
     "ActorExploration": "vcskill.agents.exploration",

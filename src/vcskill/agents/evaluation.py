@@ -2,7 +2,8 @@
 
 Used by the training loop (every ``eval_every`` episodes on ``eval_starts`` fixed starts of the
 training range, ``vcskill.rollout.evaluation_starts``) and by ``vcskill evaluate`` (success per
-signed initial angle on the Table II starts, ``vcskill.rollout.table2_starts``). Every episode
+signed initial angle on the Table II starts, ``vcskill.rollout.table2_starts``, and in a spatial task
+per tilt direction, ``vcskill.rollout.direction_starts``). Every episode
 starts fresh, and an evaluation uses its own env, so it does not disturb training.
 """
 
@@ -14,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vcskill.env import PegInHoleEnv
-from vcskill.rollout import Ending, EpisodeOutcome, PolicyController, Start, rollout, table2_starts
+from vcskill.rollout import Ending, EpisodeOutcome, PolicyController, Start, direction_starts, rollout, table2_starts
 from vcskill.task import TaskConfig
 
 Policy = Callable[[np.ndarray], np.ndarray]
@@ -83,3 +84,15 @@ def evaluate_angles(policy: Policy, task: TaskConfig, angles: Sequence[float], t
             mine = [o for o in outcomes if o.angle_deg == signed]
             results.append(summarize(signed, mine))
     return results
+
+
+def evaluate_directions(policy: Policy, task: TaskConfig, angles: Sequence[float], directions: int, trials: int,
+                        seed: int = 0, env: PegInHoleEnv | None = None) -> dict[tuple[float, float], AngleSummary]:
+    """Spatial tasks: the trials per (tilt magnitude θ, tilt direction φ) on the held-out starts of
+    :func:`~vcskill.rollout.direction_starts` (``directions`` evenly spaced φ, ``trials`` seeded offsets each)."""
+    env = env or PegInHoleEnv(task)
+    starts = direction_starts(task, angles, directions, trials, seed)
+    groups: dict[tuple[float, float], list[EpisodeOutcome]] = {}
+    for start, outcome in zip(starts, evaluate_starts(policy, env, starts), strict=True):
+        groups.setdefault((start.angle_deg, start.direction_deg), []).append(outcome)
+    return {key: summarize(key[0], outcomes) for key, outcomes in groups.items()}

@@ -16,6 +16,11 @@ examples:
   vcskill evaluate runs/mge-0/policy.zip --angles 0,3,6 --trials 5 --csv table2-mge.csv
   vcskill evaluate runs/mge-0 --angles 0:3 --task friction=0.6 --task hole_offset_range_mm=1
   vcskill evaluate runs/mge-0 --angles 0:3 --cell "dry imperfect robot"
+  vcskill evaluate runs/square-0 --angles 1:3 --directions 8 --trials 3
+
+A spatial task (--env vcskill/PegInHole3D-v0 and the round peg) tilts in every direction: with
+--directions N, each θ > 0 is tested in N evenly spaced tilt directions (φ = k · 360°/N; a −θ is
+a +θ at φ + 180°), --trials seeded offsets each, and the success is printed per direction.
 """
 
 from __future__ import annotations
@@ -38,6 +43,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--task", action="append", default=[], metavar="FIELD=VALUE",
                         help="evaluate on another cell: set a TaskConfig field (repeatable; VALUE in TOML "
                              "syntax, e.g. friction=0.6, start_reference='axis'); an unknown field is an error")
+    parser.add_argument("--directions", type=int, default=None, metavar="N",
+                        help="spatial tasks: test every θ > 0 in N evenly spaced tilt directions, --trials "
+                             "seeded offsets each, and print the success per direction (e.g. 8)")
     parser.add_argument("--cell", metavar="NAME", default=None,
                         help="evaluate on a cell of the robustness suite (vcskill.experiments.cells.CELLS), "
                              "before any --task")
@@ -117,6 +125,8 @@ def run(args: argparse.Namespace) -> int:
     bad = [a for a in angles if abs(a) >= limit]
     if bad:
         raise UsageError(f"--angles: {bad} lie outside the workspace (|angle| < {limit}°)")
+    if args.directions is not None:
+        return _run_directions(args, policy, task, angles)
     from vcskill.agents.evaluation import evaluate_angles
 
     results = evaluate_angles(policy.act, task, angles, args.trials, seed=args.seed)
@@ -133,6 +143,43 @@ def run(args: argparse.Namespace) -> int:
     if args.csv:
         from vcskill.files import atomic_write_text
 
+        atomic_write_text(args.csv, "\n".join(",".join(row) for row in [header, *rows]) + "\n")
+        print(f"wrote {args.csv}")
+    return 0
+
+
+def _run_directions(args, policy, task, angles: list[float]) -> int:
+    """--directions N: success per (tilt direction, θ) of a spatial task; CSV rows per (φ, θ)."""
+    if task.dofs != "spatial":
+        raise UsageError("--directions: a planar task has one tilt axis, tested at +θ and −θ; drop --directions")
+    if args.directions < 1:
+        raise UsageError(f"--directions: must be ≥ 1, got {args.directions}")
+    angles = [a for a in angles if a > 0]
+    if not angles:
+        raise UsageError("--directions: give at least one tilt θ > 0 (0° has no direction)")
+    from vcskill.agents.evaluation import evaluate_directions
+
+    results = evaluate_directions(policy.act, task, angles, args.directions, args.trials, seed=args.seed)
+    config = policy.config
+    print(f"{policy.path}: {config.method}, seed {config.seed}, deterministic; {args.trials} seeded offsets per "
+          f"(direction, θ) (--seed {args.seed})")
+    directions = sorted({d for _, d in results})
+    head = ["φ [°] \\ θ [°]", *(f"{a:g}" for a in angles), "all"]
+    table = [head]
+    for d in directions:
+        mine = [results[(a, d)] for a in angles]
+        table.append([f"{d:g}", *(f"{r.success_rate:.2f}" for r in mine),
+                      f"{sum(r.success_rate * r.trials for r in mine) / sum(r.trials for r in mine):.2f}"])
+    worst = min(r.success_rate for r in results.values())
+    overall = sum(r.success_rate * r.trials for r in results.values()) / sum(r.trials for r in results.values())
+    widths = [max(len(row[i]) for row in table) for i in range(len(head))]
+    print("\n".join("  ".join(c.rjust(w) for c, w in zip(row, widths, strict=True)) for row in table))
+    print(f"all directions {overall:.2f}; worst (direction, θ) cell {worst:.2f}")
+    if args.csv:
+        from vcskill.files import atomic_write_text
+
+        header = ["direction_deg", *header_for(task)]
+        rows = [[f"{d:g}", *_row(results[(a, d)])] for d in directions for a in angles]
         atomic_write_text(args.csv, "\n".join(",".join(row) for row in [header, *rows]) + "\n")
         print(f"wrote {args.csv}")
     return 0
