@@ -23,7 +23,8 @@
   --task FIELD=VALUE (repeatable) trains every run of fig4/table2/fig5 on another cell, e.g.
   --task friction=0.4; give such a sweep its own --out (a cached run of another cell is retrained).
   --env ID trains them on a registered vcskill env (vcskill/PegInHole3D-v0, RoundPegInHole3D-v0: the
-  3D cells; their Table II has no non-learned rows, the baselines being planar).
+  3D cells; their Table II has no non-learned rows, the baselines being planar), and collects Table I
+  there (its exploring controller then pushes with a random stiffness per DOF or acts at random).
 """
 
 from __future__ import annotations
@@ -66,7 +67,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "use a separate --out)")
     parser.add_argument("--env", metavar="ID", default=None,
                         help="fig4/table2/fig5: train every run on a registered vcskill env (e.g. "
-                             "vcskill/PegInHole3D-v0; use a separate --out)")
+                             "vcskill/PegInHole3D-v0; use a separate --out); table1: collect there")
     parser.add_argument("--cells", default=None, metavar="NAMES",
                         help="robustness: comma-separated cells of the suite (default: all)")
     parser.add_argument("--angles", default="0:9", help="table2: |e_w| in degrees, A:B[:STEP] or A,B,C (default 0:9)")
@@ -128,7 +129,14 @@ def run(args: argparse.Namespace) -> int:
         from vcskill.experiments.table1 import run_table1
 
         t0 = time.perf_counter()
-        result = run_table1(args.out, n_tuples=args.tuples, seed=args.seed, ablation=not args.no_ablation)
+        from vcskill.task import TaskConfig
+
+        task = TaskConfig().updated(dict(_env_fields(args)))
+        if args.training_data and task.dofs != "planar":
+            raise UsageError("--training-data: Table I on training data is planar; drop it with --env "
+                             f"{args.env}")
+        result = run_table1(args.out, n_tuples=args.tuples, seed=args.seed, ablation=not args.no_ablation,
+                            task=task)
         timing["table1_s"] = time.perf_counter() - t0
         for row in result["rows"]:
             wr = "  –  " if row["winning_rate"] is None else f"{row['winning_rate']:.3f}"

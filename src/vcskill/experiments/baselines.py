@@ -43,8 +43,9 @@ class PurePushController(_Scripted):
     contrasts with (§I). Uses nothing but time."""
 
     task: TaskConfig
-    stiffness: tuple[float, float, float] = (1000.0, 2000.0, 5.0)
-    """(k_x [N/m], k_y [N/m], k_w [N·m/rad]) held throughout."""
+    stiffness: tuple[float, ...] = (1000.0, 2000.0, 5.0)
+    """(k_x [N/m], k_y [N/m], k_w [N·m/rad]) held throughout: per planar DOF kind (each spatial DOF takes
+    its kind's), or one per DOF of the task."""
     step_mm: float = 1.0
     """Downward reference increment per step."""
 
@@ -52,7 +53,12 @@ class PurePushController(_Scripted):
         pass
 
     def physical_action(self, obs: np.ndarray, info: dict) -> np.ndarray:
-        return np.array([0.0, -self.step_mm * 1e-3, 0.0, *self.stiffness])
+        stiffness = np.asarray(self.stiffness, dtype=float)
+        if stiffness.size != self.task.n_dof:
+            stiffness = stiffness[list(self.task.dof_kinds)]
+        delta = np.zeros(self.task.n_dof)
+        delta[1] = -self.step_mm * 1e-3  # y, the insertion axis, in both DOF sets
+        return np.concatenate([delta, stiffness])
 
 
 @dataclass

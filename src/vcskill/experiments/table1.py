@@ -57,7 +57,7 @@ def model_factories(task: TaskConfig, n: int = 5, eta=None) -> dict[str, Callabl
     """The four paper models plus the plain 50/50 average, with the fitting buffer n and η."""
     return {
         "Prior": lambda: SpringPrior(task, eta=eta, n=n),
-        "Linear": lambda: LinearGaussianFit(n=n),
+        "Linear": lambda: LinearGaussianFit(n=n, task=task),
         "Average": lambda: NIWLocalModel(task, n=n, eta=eta),
         "Kalman filter": lambda: KalmanLocalModel(task, n=n, eta=eta),
         "50/50 average": lambda: WeightedAverageModel(task, n=n, eta=eta, weight=0.5),
@@ -73,9 +73,13 @@ def model_factories(task: TaskConfig, n: int = 5, eta=None) -> dict[str, Callabl
 
 
 class ExploringController:
-    """Table I's exploring controller. Each episode it draws one of: the recovery heuristic, a
-    constant push with a random stiffness and step, or uniformly random actions; the scripted
-    ones get N(0, σ²) noise on the normalized action (σ = EXPLORATION_NOISE)."""
+    """Table I's exploring controller. Each episode it draws one of: the recovery heuristic (planar tasks
+    only; it reads the planar pose), a constant push with a random stiffness per DOF and a random step,
+    or uniformly random actions; the scripted ones get N(0, σ²) noise on the normalized action
+    (σ = EXPLORATION_NOISE)."""
+
+    STIFFNESS_RANGE = ((200.0, 500.0, 1.0), (4000.0, 4000.0, 200.0))
+    """(low, high) of the push's stiffness per planar DOF kind (x, y, w) [N/m, N/m, N·m/rad]."""
 
     def __init__(self, task: TaskConfig, rng: np.random.Generator):
         self.task, self.rng = task, rng
@@ -83,20 +87,25 @@ class ExploringController:
         self.scripted = None
 
     def reset(self) -> None:
-        rng = self.rng
-        self.kind = str(rng.choice(["heuristic", "push", "random"], p=[0.4, 0.4, 0.2]))
+        rng, kinds = self.rng, list(self.task.dof_kinds)
+        if self.task.dofs == "planar":
+            self.kind = str(rng.choice(["heuristic", "push", "random"], p=[0.4, 0.4, 0.2]))
+        else:
+            self.kind = str(rng.choice(["push", "random"], p=[0.8, 0.2]))
         if self.kind == "heuristic":
             self.scripted = RecoveryHeuristic(self.task)
         else:
-            stiffness = rng.uniform([200, 500, 1], [4000, 4000, 200])
+            low, high = (np.asarray(bound)[kinds] for bound in self.STIFFNESS_RANGE)
+            stiffness = rng.uniform(low, high)
             self.scripted = PurePushController(self.task, stiffness=tuple(stiffness),
                                                step_mm=float(rng.uniform(0.2, 1.0)))
 
     def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
+        n = self.task.act_dim
         if self.kind == "random":
-            action = self.rng.uniform(-1, 1, 6)
+            action = self.rng.uniform(-1, 1, n)
         else:
-            action = self.scripted.act(obs, info) + self.rng.normal(0, EXPLORATION_NOISE, 6)
+            action = self.scripted.act(obs, info) + self.rng.normal(0, EXPLORATION_NOISE, n)
         return np.clip(action, -1, 1)
 
 
