@@ -43,6 +43,8 @@ METHOD_LABELS = {
     "mge-full": "DDPG-MGE, full-range preset (±9°, tilt input, upright guide)",
     "mge-robust": "DDPG-MGE, robust preset (other cells, position input, search guide)",
     "mge-cell": "DDPG-MGE, cell preset (tilt and position input, upright and search guides)",
+    "ddpg-cell": "DDPG, cell preset's inputs and plateau freeze",
+    "td3-cell": "TD3, cell preset's inputs and plateau freeze",
     "mge-9": "DDPG-MGE trained on ±9°",
     "mge-axis": "DDPG-MGE, reference starts on the axis",
     "mge-guide-prior": "DDPG-MGE, guide on the prior (13) alone",
@@ -65,7 +67,9 @@ VARIANTS = {"mge-no-eta": ("mge", {"guide": {"eta": "constant"}}),
             "mge-plateau": ("mge", {"run": {"plateau_patience": 2}}),
             # past the training range (issue 12; docs/results.md)
             "mge-full": ("mge", PRESETS["full-range"]), "mge-9": ("mge", {"task": {"train_angle_range_deg": 9.0}}),
-            "mge-robust": ("mge", PRESETS["robust"]), "mge-cell": ("mge", PRESETS["cell"]),
+            "mge-robust": ("mge", PRESETS["robust"]),
+            # learning on the user's cell; DDPG and TD3 get the same inputs and freeze (they have no guide)
+            **{f"{m}-cell": (m, PRESETS["cell"]) for m in ("mge", "ddpg", "td3")},
             "mge-axis": ("mge", {"task": {"start_reference": "axis"}}),
             # the paper's two claims as learning ablations (issue 23; docs/results.md "The paper's
             # claims, as learning results"): they stay even where measured worse, as they measure a claim
