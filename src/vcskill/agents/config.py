@@ -397,7 +397,7 @@ PRESETS: dict[str, dict] = {
     # beyond the paper: learn on the user's cell — dry friction, a tight or loose hole, a hole that is
     # off (issue 20; docs/search.md, "Learning on the user's cell"): what a peg on a dry edge needs is
     # to be upright before it is pushed, and slid over to the opening when it missed it
-    "cell": {"task": {"observe_tilt": True, "observe_position": True},
+    "cell": {"task": {"observe_tilt": True, "observe_position": True, "tare_sensor": True},
              "guide": {"upright_above_deg": 0.5, "search": True, "episodes": 20},
              "cloning": {"self_imitation": False, "guide_share": 0.5, "weight": 1.0},
              "run": {"plateau_patience": 2}},
@@ -424,7 +424,8 @@ PRESET_HELP: dict[str, str] = {
     "cell": "the default for learning on a cell other than ours (dry friction, tight clearance, a hole that is "
             "off). Departs from the paper as the default, and: the measured tilt and the lateral tip position as "
             "inputs, an upright guide (above 0.5°) and the search guide before the MPC for I = 20 episodes with "
-            "DAgger labels (cloning weight 1.0, share 0.5, no self-imitation), the plateau freeze (patience 2)",
+            "DAgger labels (cloning weight 1.0, share 0.5, no self-imitation), the sensor tared at every fresh "
+            "start, the plateau freeze (patience 2)",
 }
 
 
