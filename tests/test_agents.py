@@ -153,7 +153,7 @@ def test_a_policy_saved_with_the_flat_config_loads_as_the_same_recipe():
         {"run": {"eval_every": 0, "freeze_actor": False, "keep_best_policy": False}})
 
 
-def test_the_config_has_at_most_33_fields_in_groups_that_reload():
+def test_the_config_has_at_most_34_fields_in_groups_that_reload():
     import dataclasses
 
     from vcskill.agents.config import GROUPS
@@ -161,8 +161,9 @@ def test_the_config_has_at_most_33_fields_in_groups_that_reload():
     config = TrainConfig()
     top = [f.name for f in dataclasses.fields(config) if f.name not in GROUPS]
     nested = [f for group in GROUPS.values() for f in dataclasses.fields(group)]
-    # 30 after issue 19; + guide.model (issue 23), guide.search and run.plateau_patience (issue 20)
-    assert len(top) + len(nested) <= 33
+    # 30 after issue 19; + guide.model (issue 23), guide.search, run.plateau_patience and
+    # guide.upright_until_depth_mm (issue 20)
+    assert len(top) + len(nested) <= 34
     text = config.to_toml()
     assert all(f"[{name}]" in text for name in (*GROUPS, "task")) and TrainConfig.from_toml(text) == config
 

@@ -9,7 +9,7 @@ from vcskill.agents.search import SearchGuide, SpiralSweep
 from vcskill.env import PegInHoleEnv
 from vcskill.experiments.baselines import GuideController, make_baseline
 from vcskill.rollout import Start, rollout
-from vcskill.task import TaskConfig, denormalize_action
+from vcskill.task import TaskConfig, denormalize_action, extra_obs_index
 
 #: Far offsets at both tilt signs and upright: the mirror pairs (±θ, ±o) of the task's symmetry.
 FAR_STARTS = [Start(angle, offset) for offset in (-2.0, 2.0) for angle in (-3.0, 0.0, 3.0)]
@@ -177,3 +177,24 @@ def test_offset_trials_write_the_table_and_plot(tmp_path):
     assert "| spiral | 0.6 | 1/1 | 1/1 | 2/2 |" in success_table(rows)
     with pytest.raises(ValueError, match="neither a baseline"):
         offset_trials("no such controller")
+
+
+@pytest.mark.parametrize("seed", [3, 4])  # env seeds whose drawn hole axis is −0.83° and +0.89°
+def test_an_upright_guide_that_stands_down_inside_follows_a_misaligned_hole(seed):
+    """A hole tilted ~0.9° against the robot: a peg held upright in the robot's frame jams in it (0.9° over
+    a few mm of depth is far more than the 0.04 mm clearance); standing down below 6 mm lets the walls set
+    the axis, and the peg goes in."""
+    task = TaskConfig(hole_axis_deg=1.0, observe_tilt=True, observe_position=True)
+    endings = {}
+    for until in (0.0, 6.0):
+        guide = make_guide(task, eta="constant", upright_above_deg=0.5, search=True, upright_until_depth_mm=until)
+        out = rollout(PegInHoleEnv(task), GuideController(guide), Start(0.0, 0.0), seed=seed)
+        endings[until] = out.ending.value
+        assert abs(out.reset_info["cell"]["hole_axis_deg"]) > 0.8
+    assert endings == {0.0: "time out", 6.0: "success"}
+    upright = make_guide(task, upright_above_deg=0.5, upright_until_depth_mm=6.0).guides[0]
+    obs = np.zeros(task.obs_dim)
+    obs[extra_obs_index(task, "tilt")] = np.radians(1.0) / task.tilt_scale  # tilted 1°: beyond 0.5°
+    assert upright.handles(obs)
+    obs[task.xi_index] = 6.5 / task.hole_depth_mm
+    assert not upright.handles(obs)

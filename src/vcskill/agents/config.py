@@ -144,6 +144,10 @@ class GuideConfig:
     """The upright guide rotates the peg upright while its measured tilt exceeds this, before the MPC
     inserts, and labels every stored actor state beyond it with its rotation step (DAgger; needs
     task.observe_tilt; 0 = the MPC alone, the paper's). The full-range preset uses 3°."""
+    upright_until_depth_mm: float = 0.0
+    """With > 0 the upright guide stands down once the tip is deeper than this in the hole: there the
+    walls set the axis, and a hole whose axis is off the robot's jams a peg held upright in the robot's
+    frame (0 = at any depth, the full-range preset; the cell preset 6 mm, docs/search.md)."""
 
     def _validate(self, method: str) -> None:
         _integer(self, "guide", "episodes", 0)
@@ -154,6 +158,7 @@ class GuideConfig:
         if self.model not in GUIDE_MODELS:
             raise ConfigError("guide.model", f"must be one of {GUIDE_MODELS}, got {self.model!r}")
         _number(self, "guide", "upright_above_deg", low=0.0)
+        _number(self, "guide", "upright_until_depth_mm", low=0.0)
         _boolean(self, "guide", "search")
 
 
@@ -398,7 +403,7 @@ PRESETS: dict[str, dict] = {
     # off (issue 20; docs/search.md, "Learning on the user's cell"): what a peg on a dry edge needs is
     # to be upright before it is pushed, and slid over to the opening when it missed it
     "cell": {"task": {"observe_tilt": True, "observe_position": True, "tare_sensor": True},
-             "guide": {"upright_above_deg": 0.5, "search": True, "episodes": 20},
+             "guide": {"upright_above_deg": 0.5, "upright_until_depth_mm": 6.0, "search": True, "episodes": 20},
              "cloning": {"self_imitation": False, "guide_share": 0.5, "weight": 1.0},
              "run": {"plateau_patience": 2}},
 }
@@ -423,9 +428,9 @@ PRESET_HELP: dict[str, str] = {
               "every fresh start, the plateau freeze (patience 2)",
     "cell": "the default for learning on a cell other than ours (dry friction, tight clearance, a hole that is "
             "off). Departs from the paper as the default, and: the measured tilt and the lateral tip position as "
-            "inputs, an upright guide (above 0.5°) and the search guide before the MPC for I = 20 episodes with "
-            "DAgger labels (cloning weight 1.0, share 0.5, no self-imitation), the sensor tared at every fresh "
-            "start, the plateau freeze (patience 2)",
+            "inputs, an upright guide (above 0.5°, down to 6 mm) and the search guide before the MPC for I = 20 "
+            "episodes with DAgger labels (cloning weight 1.0, share 0.5, no self-imitation), the sensor tared at "
+            "every fresh start, the plateau freeze (patience 2)",
 }
 
 

@@ -17,6 +17,7 @@ that is not where the robot thinks it is, and labels the actor's states it would
 
 from __future__ import annotations
 
+import math
 from typing import Protocol
 
 import numpy as np
@@ -127,21 +128,29 @@ class MPCGuide:
 
 class UprightGuide:
     """Rotate the peg upright (:func:`upright_action`) while its measured tilt exceeds ``above_deg``
-    (needs ``TaskConfig.observe_tilt``). Its steps are kept out of R_fitting: a rotation would mislead the fit."""
+    (needs ``TaskConfig.observe_tilt``); with ``until_depth_mm`` > 0, only until the tip is deeper than
+    that in the hole (ξ · H): inside, the walls set the axis, and a hole whose axis is off the robot's
+    (``TaskConfig.hole_axis_deg``) jams a peg held upright in the robot's frame. Its steps are kept out
+    of R_fitting: a rotation would mislead the fit."""
 
-    def __init__(self, task: TaskConfig, above_deg: float):
+    def __init__(self, task: TaskConfig, above_deg: float, until_depth_mm: float = 0.0):
         if not task.observe_tilt:
             raise ValueError("the upright guide reads the measured tilt (TaskConfig.observe_tilt)")
         if not above_deg > 0:
             raise ValueError(f"above_deg: must be > 0, got {above_deg!r}")
+        if not until_depth_mm >= 0:
+            raise ValueError(f"until_depth_mm: must be ≥ 0, got {until_depth_mm!r}")
         self.task = task
         self.above = np.radians(above_deg)
+        self.until_depth = until_depth_mm / task.hole_depth_mm if until_depth_mm > 0 else math.inf
+        """The depth fraction ξ beyond which the guide stands down (inf: never)."""
 
     def reset(self) -> None:
         pass
 
     def handles(self, obs: np.ndarray) -> bool:
-        return abs(measured_tilt(obs, self.task)) > self.above
+        xi = obs[self.task.xi_index]  # ξ is not scaled by the normalization
+        return abs(measured_tilt(obs, self.task)) > self.above and xi <= self.until_depth
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         return upright_action(obs, self.task)
@@ -188,7 +197,8 @@ class GuideSequence:
 
 
 def make_guide(task: TaskConfig, planner: str = "exploration", eta: str = "online",
-               upright_above_deg: float = 0.0, search: bool = False, model: str = "klmf") -> Guide:
+               upright_above_deg: float = 0.0, search: bool = False, model: str = "klmf",
+               upright_until_depth_mm: float = 0.0) -> Guide:
     """The guide of a ``GuideConfig``: the MPC of ``planner`` (PLANNERS) on ``model`` (GUIDE_MODELS),
     after the upright guide if ``upright_above_deg`` > 0, and after the search guide
     (:class:`~vcskill.agents.search.SearchGuide`: find a hole that is off, before the MPC inserts) if
@@ -196,7 +206,7 @@ def make_guide(task: TaskConfig, planner: str = "exploration", eta: str = "onlin
     if planner not in PLANNERS:
         raise ValueError(f"planner: must be one of {', '.join(PLANNERS)}, got {planner!r}")
     mpc = MPCGuide(task, PLANNERS[planner], eta, model)
-    before = [UprightGuide(task, upright_above_deg)] if upright_above_deg > 0 else []
+    before = [UprightGuide(task, upright_above_deg, upright_until_depth_mm)] if upright_above_deg > 0 else []
     if search:
         before.append(SearchGuide(task))
     return GuideSequence([*before, mpc]) if before else mpc

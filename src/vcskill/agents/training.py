@@ -172,7 +172,8 @@ def make_exploration(config: TrainConfig, rng: np.random.Generator) -> Explorati
     """The exploration mechanism of ``config.method``: plain actor, MGE or ImR."""
     if config.mechanism == "mge":
         guide = make_guide(config.task, config.guide.planner, config.guide.eta, config.guide.upright_above_deg,
-                           search=config.guide.search, model=config.guide.model)
+                           search=config.guide.search, model=config.guide.model,
+                           upright_until_depth_mm=config.guide.upright_until_depth_mm)
         return ModelGuidedExploration(guide, episodes=config.guide.episodes)
     if config.mechanism == "imr":
         return ImaginationExploration(ImaginationRollouts(config.task, length=config.imr.rollout_length, rng=rng))
