@@ -382,6 +382,14 @@ _PAPER_LEARNER = {"learner": {"actor_noise_scale": 1.0, "symmetric_actor": False
                   "guide": {"eta": "constant"},
                   "run": {"freeze_actor": False, "keep_best_policy": False}}
 
+# What a peg on a dry edge needs is to be upright before it is pushed (the upright guide, standing down
+# inside, where the hole's own axis rules) and slid over to the opening when it missed it (the search
+# guide); the tilt and the tip position let the actor learn both; the sensor is tared as a cell does.
+_CELL = {"task": {"observe_tilt": True, "observe_position": True, "tare_sensor": True},
+         "guide": {"upright_above_deg": 0.5, "upright_until_depth_mm": 6.0, "search": True, "episodes": 20},
+         "cloning": {"self_imitation": False, "guide_share": 0.5, "weight": 1.0},
+         "run": {"plateau_patience": 2}}
+
 #: preset name -> the TrainConfig fields it sets over the defaults (a nested mapping, as in TOML).
 PRESETS: dict[str, dict] = {
     "default": {},
@@ -391,21 +399,14 @@ PRESETS: dict[str, dict] = {
     "full-range": {"task": {"train_angle_range_deg": 9.0, "observe_tilt": True},
                    "guide": {"upright_above_deg": 3.0, "eta": "optimistic"},
                    "cloning": {"self_imitation": False, "guide_share": 0.25, "weight": 0.6}},
-    # beyond the paper: a user's cell, not ours — a hole up to ±2 mm off, other clearances, an
-    # imperfect controller and sensor (issue 20; docs/search.md, "Learning the search")
-    "robust": {"task": {"observe_position": True, "hole_offset_range_mm": 2.0, "stiffness_error": 0.3,
-                        "hole_axis_deg": 1.0, "tare_sensor": True,
-                        "randomize": {"hole_width_mm": [23.02, 23.5], "force_noise_N": [0.0, 1.0]}},
-               "guide": {"search": True, "episodes": 20},
-               "cloning": {"self_imitation": False, "guide_share": 0.5, "weight": 1.0},
-               "run": {"plateau_patience": 2}},
     # beyond the paper: learn on the user's cell — dry friction, a tight or loose hole, a hole that is
-    # off (issue 20; docs/search.md, "Learning on the user's cell"): what a peg on a dry edge needs is
-    # to be upright before it is pushed, and slid over to the opening when it missed it
-    "cell": {"task": {"observe_tilt": True, "observe_position": True, "tare_sensor": True},
-             "guide": {"upright_above_deg": 0.5, "upright_until_depth_mm": 6.0, "search": True, "episodes": 20},
-             "cloning": {"self_imitation": False, "guide_share": 0.5, "weight": 1.0},
-             "run": {"plateau_patience": 2}},
+    # off (issue 20; docs/search.md, "Learning on the user's cell")
+    "cell": _CELL,
+    # beyond the paper: one skill for cells it never met — the cell recipe trained on cells drawn per
+    # episode over the robustness suite's ranges (issue 20; docs/search.md, "The robust preset")
+    "robust": merge_changes(_CELL, {"task": {
+        "hole_offset_range_mm": 2.0, "stiffness_error": 0.3, "hole_axis_deg": 1.0,
+        "randomize": {"friction": [0.1, 0.8], "hole_width_mm": [23.02, 23.5], "force_noise_N": [0.0, 1.0]}}}),
 }
 
 #: preset name -> one line for --help: what it is and where it departs from the paper.
@@ -421,16 +422,13 @@ PRESET_HELP: dict[str, str] = {
     "full-range": "the default trained on tilts of ±9°. Departs from the paper as the default, and: the measured "
                   "tilt as a 14th input, an upright guide before the MPC with DAgger labels (cloning weight 0.6, "
                   "share 0.25, no self-imitation), the guide's online η capped at the constant",
-    "robust": "the default trained on other cells: hole offsets of ±2 mm, clearance U(0.02, 0.5) mm, force noise "
-              "U(0, 1) N, stiffness error ±30 %, hole axis ±1° per episode. Departs from the paper as the default, "
-              "and: the lateral tip position as a 14th input, a memoryless search guide before the MPC for I = 20 "
-              "episodes with DAgger labels (cloning weight 1.0, share 0.5, no self-imitation), the sensor tared at "
-              "every fresh start, the plateau freeze (patience 2)",
     "cell": "the default for learning on a cell other than ours (dry friction, tight clearance, a hole that is "
             "off). Departs from the paper as the default, and: the measured tilt and the lateral tip position as "
             "inputs, an upright guide (above 0.5°, down to 6 mm) and the search guide before the MPC for I = 20 "
             "episodes with DAgger labels (cloning weight 1.0, share 0.5, no self-imitation), the sensor tared at "
             "every fresh start, the plateau freeze (patience 2)",
+    "robust": "the cell preset trained on cells drawn per episode: friction U(0.1, 0.8), clearance U(0.02, 0.5) mm, "
+              "force noise U(0, 1) N, hole offsets ±2 mm, stiffness error ±30 %, hole axis ±1°",
 }
 
 
