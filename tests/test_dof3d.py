@@ -26,7 +26,7 @@ from vcskill.reward import is_overload
 from vcskill.rollout import Start, direction_starts, transform_start
 from vcskill.safety import lppr
 from vcskill.sim.robot3d import angles_from_matrix, rotation_matrix
-from vcskill.task import ConfigError, TaskConfig
+from vcskill.task import ConfigError, TaskConfig, extra_obs_slice
 
 SQUARE = TaskConfig(dofs="spatial", shape="square")
 ROUND = TaskConfig(dofs="spatial", shape="round")
@@ -45,8 +45,11 @@ def test_the_task_sizes_every_array_by_its_dofs_with_the_limits_of_eq_3_and_4():
     np.testing.assert_array_equal(planar.per_dof([1.0, 2.0, 3.0]), [1, 2, 3])
     with pytest.raises(ConfigError, match="shape"):
         TaskConfig(shape="round")
-    with pytest.raises(ConfigError, match="observe_tilt"):
-        TaskConfig(dofs="spatial", observe_tilt=True)
+    tilted = TaskConfig(dofs="spatial", observe_tilt=True)  # the tilt about x and about z after the 25
+    assert tilted.obs_dim == 27 and extra_obs_slice(tilted, "tilt") == slice(25, 27)
+    assert extra_obs_slice(TaskConfig(observe_tilt=True), "tilt") == slice(13, 14)
+    with pytest.raises(ConfigError, match="observe_position"):
+        TaskConfig(dofs="spatial", observe_position=True)
     with pytest.raises(ConfigError, match="dofs"):
         TaskConfig(dofs="3d")
 
@@ -155,18 +158,145 @@ def test_d4_is_a_group_of_signed_permutations_acting_on_the_vectors():
     assert np.flatnonzero(quarter.obs(e_fx)).tolist() == [8] and np.flatnonzero(quarter.obs(e_mx)).tolist() == [11]
 
 
-def test_the_group_symmetric_actor_is_exactly_equivariant():
+@pytest.mark.parametrize("observe_tilt", [False, True], ids=["state", "with-tilt"])
+def test_the_group_symmetric_actor_is_exactly_equivariant(observe_tilt):
+    """π(g s) = g π(s) for all 8 elements and random weights, on the state (25) and with the measured tilt
+    (27): the tilt entries must be mapped as the actor's group maps them, or the average breaks it."""
     from vcskill.agents import TrainConfig
     from vcskill.agents.algorithms import make_algorithm
 
-    env = PegInHoleEnv(SQUARE)
-    model = make_algorithm(TrainConfig(seed=3, task=SQUARE), env.observation_space, env.action_space)
+    task = SQUARE.replace(observe_tilt=observe_tilt)
+    env = PegInHoleEnv(task)
+    model = make_algorithm(TrainConfig(seed=3, task=task), env.observation_space, env.action_space)
     assert isinstance(model.actor, GroupSymmetricActor) and isinstance(model.actor_target, GroupSymmetricActor)
-    obs = th.as_tensor(np.random.default_rng(0).normal(size=(64, 25)).astype(np.float32))
+    obs = th.as_tensor(np.random.default_rng(0).normal(size=(64, task.obs_dim)).astype(np.float32))
     with th.no_grad():
         direct = model.actor(obs)
         for g in model.actor.group:
             np.testing.assert_allclose(model.actor(g.obs(obs)).numpy(), g.action(direct).numpy(), atol=1e-6)
+        if observe_tilt:  # the tilt changes the action: the actor reads it (the group is not just padded)
+            moved = obs.clone()
+            moved[:, 25:] += 0.5
+            assert not np.allclose(model.actor(moved).numpy(), direct.numpy(), atol=1e-4)
+
+
+TILTED = SQUARE.replace(observe_tilt=True)
+"""The square cell with the measured tilt (θ_x, θ_z) appended: the full-range preset's input."""
+
+
+@pytest.mark.parametrize("theta, phi", [(5.0, 0.0), (5.0, 30.0), (-5.0, 120.0), (8.0, 250.0)])
+def test_the_tilt_entries_are_the_true_tilt_of_a_spatial_start(theta, phi):
+    """A start tilted by θ about e × ŷ (e at φ from +x toward +z) turns the peg's axis to
+    (−sin θ cos φ, cos θ, −sin θ sin φ), whatever its yaw: the two tilt entries are the rotation vector
+    θ (−sin φ, cos φ) over the workspace angle to 1e-9, their norm is |θ|, and the 25 entries of (8) before
+    them are those of the task without the option, bit for bit."""
+    start = {"angle_deg": theta, "direction_deg": phi, "offset_mm": 0.3, "offset_z_mm": -0.2, "yaw_deg": 0.4}
+    env = PegInHoleEnv(TILTED, dtype=np.float64)
+    obs, _ = env.reset(seed=0, options=start)
+    plain, _ = PegInHoleEnv(SQUARE, dtype=np.float64).reset(seed=0, options=start)
+    t, p = math.radians(theta), math.radians(phi)
+    np.testing.assert_allclose(env.robot.axis, [-math.sin(t) * math.cos(p), math.cos(t), -math.sin(t) * math.sin(p)],
+                               rtol=0, atol=1e-12)  # MuJoCo's kinematics: the start is the one described
+    expected = t * np.array([-math.sin(p), math.cos(p)])
+    np.testing.assert_allclose(obs[25:] * TILTED.tilt_scale, expected, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(obs[:25], plain)
+    raw, _ = PegInHoleEnv(TILTED, normalized=False, dtype=np.float64).reset(seed=0, options=start)
+    np.testing.assert_allclose(raw[25:], expected, rtol=0, atol=1e-9)  # unnormalized: radians
+    assert math.hypot(*raw[25:]) == pytest.approx(abs(t), abs=1e-12)
+
+
+def test_d4_maps_the_tilt_entries_exactly_as_it_turns_the_peg():
+    """For every element G (the quarter turns too) and any orientation R, the tilt of the turned peg G R Gᵀ is
+    g's image of the tilt of R, to rounding: the entries are a horizontal pseudovector (det(G) G), mapped as
+    the (r_x, r_z) part of every rotational block — where the hinge angles themselves follow the quarter
+    turns only to first order (test_quarter_turns_map_the_hinge_angles_only_to_first_order)."""
+    from vcskill.sim.robot3d import tilt_vector
+
+    rng = np.random.default_rng(4)
+    group = symmetry_group(TILTED)
+    assert all(len(g.obs_index) == 27 for g in group)
+    for g, Q in zip(group, D4_MATRICES.values(), strict=True):
+        G = np.eye(3)
+        G[np.ix_([0, 2], [0, 2])] = Q
+        for _ in range(5):
+            angles = rng.uniform(-0.25, 0.25, 3)
+            obs = np.zeros(27)
+            obs[25:] = tilt_vector(angles)
+            turned = tilt_vector(angles_from_matrix(G @ rotation_matrix(angles) @ G.T))
+            np.testing.assert_allclose(g.obs(obs)[25:], turned, rtol=0, atol=1e-12)
+            rotations = np.zeros(27)  # the same signed permutation as the (r_x, r_z) of e's rotational block
+            rotations[[3, 5]] = obs[25:]
+            np.testing.assert_array_equal(g.obs(rotations)[[3, 5]], g.obs(obs)[25:])
+
+
+@pytest.mark.parametrize("phi", [0.0, 45.0, 200.0])
+def test_the_3d_upright_guide_alone_turns_a_6_degree_tilt_below_its_threshold_without_moving_sideways(phi):
+    """The upright guide alone, in free space above the mouth, from θ = 6°: each tilt DOF's reference (r_x,
+    r_z) turns by at most Δ^Lmt = 2° a step, so the tilt falls by at most 2√2° a step and needs
+    ⌈(6 − 3)/(2√2)⌉ = 2 steps to get below above_deg = 3° — which it takes, in every direction. The reference
+    never moves in x, z (nor in y: nothing presses) and the yaw r_y is left alone; the rotation is stiff
+    (100 N·m/rad about every axis). Kept on, the guide settles upright (the loop's fixed point)."""
+    from vcskill.agents.mge import UprightGuide, tilt_magnitude, upright_action
+
+    env = PegInHoleEnv(TILTED, dtype=np.float64)
+    obs, _ = env.reset(seed=0, options={"angle_deg": 6.0, "direction_deg": phi, "offset_mm": 0.3,
+                                        "offset_z_mm": -0.2, "yaw_deg": 0.4})
+    guide = UprightGuide(TILTED, above_deg=3.0)
+    fixed = env.robot.reference[[0, 1, 2, 4]].copy()  # x_d, y_d, z_d and the yaw r_y,d
+    step_limit = math.degrees(np.linalg.norm(TILTED.step_limit[TILTED.tilt_dofs]))
+    expected = math.ceil((6.0 - 3.0) / step_limit)
+    tilts = [math.degrees(tilt_magnitude(obs, TILTED))]
+    while guide.handles(obs):
+        obs, _, terminated, truncated, info = env.step(guide.act(obs))
+        tilts.append(math.degrees(tilt_magnitude(obs, TILTED)))
+        assert not (terminated or truncated) and len(tilts) <= 4
+        np.testing.assert_array_equal(env.robot.reference[[0, 1, 2, 4]], fixed)
+        np.testing.assert_allclose(info["stiffness"], TILTED.per_dof([1000.0, 2000.0, 100.0]), rtol=1e-6)
+        assert np.abs(info["wrench"]).max() < 1e-3  # free space: the spring barely stretched
+    assert tilts[0] == pytest.approx(6.0, abs=1e-9) and np.all(np.diff(tilts) < 0)
+    assert len(tilts) - 1 == expected == 2 and tilts[-1] < 3.0 < tilts[-2]
+    for _ in range(2):
+        obs, *_ = env.step(upright_action(obs, TILTED))
+    assert math.degrees(tilt_magnitude(obs, TILTED)) < 0.01
+    deep = obs.copy()
+    deep[TILTED.xi_index] = 7.0 / TILTED.hole_depth_mm  # ξ, the last entry of (8): 7 mm in
+    deep[25:] = [0.0, math.radians(6.0) / TILTED.tilt_scale]
+    assert guide.handles(deep) and not UprightGuide(TILTED, 3.0, until_depth_mm=6.0).handles(deep)
+
+
+def test_the_full_range_preset_validates_and_trains_on_a_spatial_task(tmp_path):
+    """The full-range preset on the square 3D cell: the measured tilt is the actor's 26th and 27th input, the
+    upright guide acts before the MPC, and a 2-episode run trains; the upright guide labels each stored actor
+    state tilted beyond 3° with its step (DAgger), and the delivered policy, its D4 group on 27 entries, loads
+    and acts."""
+    from vcskill.agents import TrainConfig, load_policy
+    from vcskill.agents.cloning import SOURCES
+    from vcskill.agents.mge import MPCGuide, UprightGuide, upright_action
+    from vcskill.agents.training import Trainer
+
+    config = TrainConfig.from_preset("full-range", {"method": "mge", "task": {"dofs": "spatial", "shape": "square"}})
+    assert config.task.observe_tilt and config.task.obs_dim == 27 and config.task.train_angle_range_deg == 9.0
+    assert TrainConfig.from_toml(config.to_toml()) == config
+    # seed 12 (not an evaluation seed): the guided episode starts at −4.5°, the actor's at −4.9° (beyond 3°)
+    small = config.updated({"episodes": 2, "seed": 12, "task": {"max_steps": 12}, "guide": {"episodes": 1},
+                            "run": {"tensorboard": False}})
+    trainer = Trainer.fresh(small, tmp_path)
+    assert [type(g) for g in trainer.exploration.guide.guides] == [UprightGuide, MPCGuide]
+    trainer.run(plot=False)
+    records = trainer.records
+    assert [r.episode for r in records] == [1, 2] and records[0].action_source == "mpc"
+    real = trainer.model.replay_buffer.real_transitions()
+    actor_obs = real["obs"][records[0].stored:]
+    tilted = np.hypot(actor_obs[:, 25], actor_obs[:, 26]) * config.task.tilt_scale > math.radians(3.0)
+    demos = trainer.demos
+    labels = demos.source[:demos.size()] == SOURCES["guide"]
+    assert tilted.any() and labels.sum() == tilted.sum()
+    expected = np.array([upright_action(o, small.task) for o in actor_obs[tilted]], dtype=np.float32)
+    np.testing.assert_allclose(demos.actions[:demos.size()][labels], expected.reshape(-1, 12), atol=1e-6)
+    policy = load_policy(tmp_path)
+    assert isinstance(policy.model.actor, GroupSymmetricActor) and len(policy.model.actor.group[1].obs_index) == 27
+    obs, _ = PegInHoleEnv(small.task).reset(seed=0)
+    assert policy.act(obs).shape == (12,)
 
 
 START = {"angle_deg": 2.0, "direction_deg": 30.0, "offset_mm": 0.3, "offset_z_mm": -0.2}

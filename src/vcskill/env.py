@@ -23,7 +23,8 @@ limits on x, y, z and the rotation's on r_x, r_y, r_z, [-1, 1]^12.
 Normalized (default): e by f^Lmt/k^Lmt, f and Δf by f^Lmt, Δx by Δx^Lmt, ξ as is. Optionally, for
 the learner only: the measured tilt w (``observe_tilt``) and the measured lateral tip position
 against the nominal hole axis (``observe_position``), in that order (``task.extra_obs_index``).
-Spatial: the same blocks over six DOFs, 25 numbers (no extras).
+Spatial: the same blocks over six DOFs, 25 numbers, and with ``observe_tilt`` the measured tilt about x
+and about z (two more; ``observe_position`` is planar only).
 
 ## Rewards
 Eq. (10) with (w_dis, w_f, w_stf) = (1, 1, 0.1) plus r_end of eq. (11); the terms are in
@@ -185,10 +186,20 @@ class PegInHoleEnv(gym.Env):
         e = self.robot.reference - pose
         return np.concatenate([e, wrench, wrench - self._prev_wrench, pose - self._prev_pose, [self._depth_fraction()]])
 
+    def _measured_tilt(self):
+        """The peg's tilt from forward kinematics [rad], one number per ``TaskConfig.tilt_dofs``: planar the
+        hinge angle w; spatial the tilt about x and about z, the horizontal rotation vector that turns the
+        vertical onto the peg's axis (``sim.robot3d.tilt_vector``: D4 maps it exactly)."""
+        if self.task.dofs == "planar":
+            return self.robot.pose[2]
+        from vcskill.sim.robot3d import tilt_vector
+
+        return tilt_vector(self.robot.pose[3:])
+
     def _emit(self, obs_physical: np.ndarray) -> np.ndarray:
         obs = normalize_obs(obs_physical, self.task) if self.normalized else obs_physical
         if self.task.observe_tilt:  # the measured tilt, for the learner (TaskConfig.observe_tilt)
-            tilt = self.robot.pose[2]
+            tilt = self._measured_tilt()
             obs = np.append(obs, tilt / self.task.tilt_scale if self.normalized else tilt)
         if self.task.observe_position:  # forward kinematics against the nominal hole axis x = 0
             x = self.robot.tip_position[0]

@@ -31,7 +31,8 @@ OBS_SLICES = {
 OBS_DIM = 13
 EXTRA_OBS = ("tilt", "position")
 """Entries a TaskConfig may append to observation (8), for the learner only, in this order after the
-13: the measured tilt (``observe_tilt``) and the measured lateral tip position (``observe_position``)."""
+state: the measured tilt (``observe_tilt``; one entry planar, two spatial: ``TaskConfig.tilt_dofs``) and
+the measured lateral tip position (``observe_position``, planar only)."""
 TARE_SAMPLES = 100
 """Readings averaged by the sensor tare (TaskConfig.tare_sensor): 0.1 s at 1 kHz."""
 ACT_DIM = 6
@@ -153,9 +154,10 @@ class TaskConfig:
     reading) or 'axis' (upright on the hole's axis, so e_w = −tilt in the first observation: the
     reading the paper's symbol "initial angle error e_w" suggests; docs/task.md)."""
     observe_tilt: bool = False
-    """Append the measured tilt w of the peg (forward kinematics, against the hole's axis;
-    normalized by workspace_angle_deg) to observation (8) as a 14th entry, for the learner only —
-    the models and the planner see (8). Not the paper's (False); docs/task.md, "Observation"."""
+    """Append the measured tilt of the peg (forward kinematics, against the hole's axis; normalized by
+    workspace_angle_deg) to observation (8), for the learner only — the models and the planner see (8).
+    Planar: w, a 14th entry; spatial: the tilt about x and about z, two entries after the 25
+    (``vcskill.sim.robot3d.tilt_vector``). Not the paper's (False); docs/task.md, "Observation"."""
     force_noise_N: float = 0.0
     """Standard deviation of Gaussian noise on the sensed force (torque noise scales by
     torque_limit/force_limit)."""
@@ -253,9 +255,9 @@ class TaskConfig:
         if self.dofs == "planar" and self.shape != "square":
             raise ConfigError("shape", "the planar task is the square's section; a round peg needs dofs = 'spatial'")
         if self.dofs == "spatial":
-            for name in ("observe_tilt", "observe_position"):
-                if getattr(self, name):
-                    raise ConfigError(name, "not available with dofs = 'spatial' (planar only)")
+            if self.observe_position:
+                raise ConfigError("observe_position", "not available with dofs = 'spatial' (planar only: the "
+                                  "3D cells have no lateral-position entry yet; observe_tilt is available)")
             for name in ("hole_axis_deg", "chamfer_mm"):
                 if getattr(self, name) > 0:
                     raise ConfigError(name, "not available with dofs = 'spatial' (the 3D cells have neither)")
@@ -323,6 +325,12 @@ class TaskConfig:
     def rotational(self) -> np.ndarray:
         """Indices of the rotational DOFs (planar: [2]; spatial: [3, 4, 5])."""
         return np.array([i for i, kind in enumerate(self.dof_kinds) if kind == 2])
+
+    @property
+    def tilt_dofs(self) -> np.ndarray:
+        """The DOFs the peg tilts about, in the order of the measured tilt's entries (observe_tilt): planar
+        [2] (w); spatial [3, 5] (r_x, r_z, the two horizontal axes; r_y is the yaw about the peg's axis)."""
+        return np.array([2]) if self.dofs == "planar" else np.array([3, 5])
 
     def per_dof(self, planar_values) -> np.ndarray:
         """A per-DOF array from values given per planar DOF (x, y, w), shape (3,) -> (n,): each DOF takes
@@ -441,11 +449,18 @@ class TaskConfig:
         return tuple(name for name, on in zip(EXTRA_OBS, (self.observe_tilt, self.observe_position), strict=True)
                      if on)
 
+    def extra_obs_width(self, name: str) -> int:
+        """How many numbers an appended entry takes: the tilt one per tilt DOF (1 planar, 2 spatial), the
+        position 1."""
+        if name not in EXTRA_OBS:
+            raise ValueError(f"unknown extra observation {name!r}; there are {EXTRA_OBS}")
+        return len(self.tilt_dofs) if name == "tilt" else 1
+
     @property
     def obs_dim(self) -> int:
-        """Length of the env's observation: the state (8) (13 planar, 25 spatial), plus one per extra
-        entry (observe_tilt, observe_position)."""
-        return self.state_dim + len(self.extra_obs)
+        """Length of the env's observation: the state (8) (13 planar, 25 spatial), plus the appended entries
+        (planar: one each for observe_tilt and observe_position; spatial: two for observe_tilt)."""
+        return self.state_dim + sum(self.extra_obs_width(name) for name in self.extra_obs)
 
     @property
     def hole_depth(self) -> float:
@@ -501,15 +516,20 @@ GEOMETRY_FIELDS = ("dofs", "shape", "peg_width_mm", "hole_width_mm", "hole_depth
 """The fields the MJCF's geometry is built from (friction is set in the compiled model in place)."""
 
 
-def extra_obs_index(task: TaskConfig, name: str) -> int:
-    """Index of an appended observation entry: ``"tilt"`` (observe_tilt) or ``"position"``
-    (observe_position); ValueError when the task does not append it."""
-    if name not in EXTRA_OBS:
-        raise ValueError(f"unknown extra observation {name!r}; there are {EXTRA_OBS}")
+def extra_obs_slice(task: TaskConfig, name: str) -> slice:
+    """Where an appended observation entry lies: ``"tilt"`` (observe_tilt: one number planar, two spatial)
+    or ``"position"`` (observe_position); ValueError when the task does not append it."""
+    width = task.extra_obs_width(name)  # checks the name
     extra = task.extra_obs
     if name not in extra:
         raise ValueError(f"the task does not observe the {name} (TaskConfig.observe_{name})")
-    return task.state_dim + extra.index(name)
+    start = task.state_dim + sum(task.extra_obs_width(other) for other in extra[: extra.index(name)])
+    return slice(start, start + width)
+
+
+def extra_obs_index(task: TaskConfig, name: str) -> int:
+    """Index of an appended observation entry's first number (:func:`extra_obs_slice`)."""
+    return extra_obs_slice(task, name).start
 
 
 # --- normalization (paper §III.A: "s and a are normalized") -------------------

@@ -118,6 +118,8 @@ def make_algorithm(config: TrainConfig, observation_space, action_space, logger:
         policy = SymmetricTD3Policy
         if config.task.dofs != "planar":  # the spatial task's group, D4 (the planar policy is built as before)
             kwargs["policy_kwargs"]["dofs"] = config.task.dofs
+            if config.task.observe_tilt:  # the group maps the appended tilt too
+                kwargs["policy_kwargs"]["observe_tilt"] = True
     model = cls(policy, None, _init_setup_model=False, **kwargs)
     if config.algorithm != "sac":
         model.bc_weight = float(config.cloning.weight)  # the demo buffer is attached by the training loop

@@ -25,35 +25,49 @@ import numpy as np
 from vcskill.agents.exploration import Learner
 from vcskill.agents.search import SearchGuide
 from vcskill.planning.settings import EXPLORATION, PLANNERS, PlannerSettings, guide_model, guide_planner
-from vcskill.task import TaskConfig, extra_obs_index, normalize_action
+from vcskill.task import TaskConfig, extra_obs_slice, normalize_action
 
 UPRIGHT_STIFFNESS = (1000.0, 2000.0, 100.0)
 """(k_x, k_y, k_w) [N/m, N/m, N·m/rad] while a tilted peg is rotated upright, stiff in w: MGE's
-upright guide and the lift-and-rotate baseline's rotate phase."""
+upright guide and the lift-and-rotate baseline's rotate phase. A spatial task takes each DOF's kind's
+value (``TaskConfig.per_dof``): 1000 N/m in x and z, 100 N·m/rad about all three axes."""
 
 
-def measured_tilt(obs: np.ndarray, task: TaskConfig) -> float:
-    """The peg's tilt w [rad] from a normalized observation with ``TaskConfig.observe_tilt`` (entry 13)."""
-    return float(obs[extra_obs_index(task, "tilt")]) * task.tilt_scale
+def measured_tilt(obs: np.ndarray, task: TaskConfig) -> np.ndarray:
+    """The peg's tilt [rad] from a normalized observation with ``TaskConfig.observe_tilt``, one number per
+    ``task.tilt_dofs``: planar [w] (entry 13); spatial [θ_x, θ_z] (entries 25, 26; ``sim.robot3d.tilt_vector``)."""
+    return np.asarray(obs[extra_obs_slice(task, "tilt")], dtype=float) * task.tilt_scale
+
+
+def tilt_magnitude(obs: np.ndarray, task: TaskConfig) -> float:
+    """|tilt| [rad] of a normalized observation with ``TaskConfig.observe_tilt``: planar |w|, spatial the angle
+    θ between the peg's axis and the vertical (the norm of the tilt vector)."""
+    return math.hypot(*measured_tilt(obs, task))
 
 
 def upright_action(obs: np.ndarray, task: TaskConfig) -> np.ndarray:
     """The upright guide's rotation step for a peg tilted beyond what passive compliance can enter.
 
-    Turns the reference towards the hole's axis (w_d → 0, at most Δw^Lmt per step) with a stiff
-    k_w, lifting the reference while the peg presses on something, never moving it sideways. Reads
-    the measured tilt, the 14th entry of a normalized observation with ``TaskConfig.observe_tilt``.
-    Normalized action (6,).
+    Turns the reference towards the hole's axis — each tilt DOF's reference (planar w; spatial r_x and r_z)
+    towards 0, at most its Δ^Lmt of eq. (3) per step; the yaw r_y is left alone — with a stiff rotational
+    stiffness, lifting the reference while the peg presses on something (|f_y| > 1 N), never moving it
+    sideways. Reads the measured tilt appended to a normalized observation with ``TaskConfig.observe_tilt``,
+    and e of eq. (8): the reference's tilt is the measured tilt plus e on the tilt DOFs (w_d = w + e_w; in 3D
+    to first order, exactly at upright, where the loop settles). Normalized action (2n,).
     """
-    reference_w = measured_tilt(obs, task) + obs[2] * task.deviation_scale[2]  # w_d = w + e_w
-    pressed = abs(obs[4] * task.force_limit[1]) > 1.0  # |f_y| > 1 N
+    tilt_dofs = task.tilt_dofs
+    reference_tilt = measured_tilt(obs, task) + obs[tilt_dofs] * task.deviation_scale[tilt_dofs]  # x_d = x + e
+    f_y = obs[task.obs_slices["f"].start + 1] * task.force_limit[1]
+    pressed = abs(f_y) > 1.0
     step = task.step_limit
-    delta = np.array([0.0, step[1] if pressed else 0.0, np.clip(-reference_w, -step[2], step[2])])
-    return normalize_action(np.concatenate([delta, UPRIGHT_STIFFNESS]), task)
+    delta = np.zeros(task.n_dof)
+    delta[1] = step[1] if pressed else 0.0
+    delta[tilt_dofs] = np.clip(-reference_tilt, -step[tilt_dofs], step[tilt_dofs])
+    return normalize_action(np.concatenate([delta, task.per_dof(UPRIGHT_STIFFNESS)]), task)
 
 
 class Guide(Protocol):
-    """What acts in MGE's guided episodes. Actions are normalized (6,), before exploration noise."""
+    """What acts in MGE's guided episodes. Actions are normalized (2n,), before exploration noise."""
 
     def reset(self) -> None:
         """A training episode begins."""
@@ -127,8 +141,9 @@ class MPCGuide:
 
 
 class UprightGuide:
-    """Rotate the peg upright (:func:`upright_action`) while its measured tilt exceeds ``above_deg``
-    (needs ``TaskConfig.observe_tilt``); with ``until_depth_mm`` > 0, only until the tip is deeper than
+    """Rotate the peg upright (:func:`upright_action`) while its measured tilt exceeds ``above_deg`` (its
+    magnitude, :func:`tilt_magnitude`: in 3D the angle from the vertical in any direction; needs
+    ``TaskConfig.observe_tilt``); with ``until_depth_mm`` > 0, only until the tip is deeper than
     that in the hole (ξ · H): inside, the walls set the axis, and a hole whose axis is off the robot's
     (``TaskConfig.hole_axis_deg``) jams a peg held upright in the robot's frame. Its steps are kept out
     of R_fitting: a rotation would mislead the fit."""
@@ -150,7 +165,7 @@ class UprightGuide:
 
     def handles(self, obs: np.ndarray) -> bool:
         xi = obs[self.task.xi_index]  # ξ is not scaled by the normalization
-        return abs(measured_tilt(obs, self.task)) > self.above and xi <= self.until_depth
+        return tilt_magnitude(obs, self.task) > self.above and xi <= self.until_depth
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         return upright_action(obs, self.task)

@@ -19,7 +19,10 @@ peg is axisymmetric). Each element is a signed 2 × 2 permutation Q of (x, z), e
 3 × 3 signed permutation with y fixed. It acts on the state (8) block by block (e, f, Δf, Δx): the
 translational part (x, y, z) by G, the rotational part (r_x, r_y, r_z) as a pseudovector, det(G) G; ξ is
 invariant; on the action [Δx_d, k], Δx_d like the pose and k by the permutation |G| (a stiffness has no
-sign). :func:`symmetry_group` returns the elements as index-and-sign maps on the vectors.
+sign). The measured tilt (``TaskConfig.observe_tilt``: θ_x, θ_z after the 25, ``sim.robot3d.tilt_vector``) is
+a horizontal rotation vector, mapped by det(G) G like the (r_x, r_z) part of every rotational block — and
+exactly so on the simulator, for all 8 elements. :func:`symmetry_group` returns the elements as
+index-and-sign maps on the vectors.
 
 *What is exact.* The group acts exactly on the observation and action vectors as defined, and
 :class:`GroupSymmetricActor` (the mean of g⁻¹ μ(g s) over the group) is exactly equivariant on them,
@@ -40,7 +43,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.td3.policies import Actor, TD3Policy
 
-from vcskill.task import D4_MATRICES, EXTRA_OBS, OBS_DIM, TaskConfig
+from vcskill.task import D4_MATRICES, EXTRA_OBS, OBS_DIM, TaskConfig, extra_obs_slice
 
 OBS_FLIP = (0, 2, 3, 5, 6, 8, 9, 11)
 """Observation entries that change sign under the mirror (x and w of e, f, Δf, Δx)."""
@@ -119,17 +122,21 @@ def _signed_permutation(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return index, M[np.arange(len(M)), index].astype(np.float32)
 
 
-def _element(name: str, Q: np.ndarray) -> GroupElement:
-    """The D4 element of the signed 2 × 2 permutation ``Q`` of (x, z) on the spatial state (25) and action (12)."""
+def _element(name: str, Q: np.ndarray, task: TaskConfig) -> GroupElement:
+    """The D4 element of the signed 2 × 2 permutation ``Q`` of (x, z) on the spatial task's observation (the
+    state (25) and, with observe_tilt, the measured tilt) and action (12)."""
     G = np.eye(3)
     G[np.ix_([0, 2], [0, 2])] = Q
     det = round(np.linalg.det(G))
     pose = np.zeros((6, 6))
     pose[:3, :3], pose[3:, 3:] = G, det * G  # a position, and a rotation vector (pseudovector)
-    obs = np.zeros((25, 25))
+    obs = np.zeros((task.obs_dim, task.obs_dim))
     for block in range(4):  # e, f, Δf, Δx: the pose's map (forces as positions, moments as rotations)
         obs[6 * block: 6 * block + 6, 6 * block: 6 * block + 6] = pose
     obs[24, 24] = 1.0  # ξ
+    if task.observe_tilt:  # (θ_x, θ_z): a horizontal pseudovector, mapped as the (r_x, r_z) of each block
+        tilt, dofs = extra_obs_slice(task, "tilt"), task.tilt_dofs
+        obs[tilt, tilt] = pose[np.ix_(dofs, dofs)]
     act = np.zeros((12, 12))
     act[:6, :6], act[6:, 6:] = pose, np.abs(pose)  # Δx_d like the pose; k permuted, never signed
     obs_index, obs_sign = _signed_permutation(obs)
@@ -144,7 +151,8 @@ EXACT_ELEMENTS = ("identity", "half turn", "mirror x", "mirror z")
 
 def symmetry_group(task: TaskConfig) -> list[GroupElement]:
     """The task's symmetry group, identity first: planar, the identity and the mirror x → −x, w → −w (on the
-    13-vector and its appended entries); spatial, the 8 elements of D4 (the module docstring)."""
+    13-vector and its appended entries); spatial, the 8 elements of D4 on the task's observation (the
+    module docstring)."""
     if task.dofs == "planar":
         dim = task.obs_dim
         ident_obs, ident_act = np.arange(dim), np.arange(6)
@@ -152,7 +160,9 @@ def symmetry_group(task: TaskConfig) -> list[GroupElement]:
         act_ones = np.ones(6, dtype=np.float32)
         return [GroupElement("identity", ident_obs, ones, ident_act, act_ones, ident_act, act_ones),
                 GroupElement("mirror x", ident_obs, OBS_SIGN[:dim].copy(), ident_act, ACT_SIGN, ident_act, ACT_SIGN)]
-    return [_element(name, np.array(Q, dtype=float)) for name, Q in D4_MATRICES.items()]
+    if task.observe_position:
+        raise ValueError("the spatial task has no lateral-position entry (TaskConfig.observe_position is planar)")
+    return [_element(name, np.array(Q, dtype=float), task) for name, Q in D4_MATRICES.items()]
 
 
 class GroupSymmetricActor(Actor):
@@ -172,21 +182,28 @@ class GroupSymmetricActor(Actor):
 
 class SymmetricTD3Policy(TD3Policy):
     """SB3's TD3Policy (also DDPG's) with :class:`SymmetricActor` as actor and actor target; with
-    ``dofs="spatial"`` (a policy kwarg, saved with the policy) :class:`GroupSymmetricActor` on D4."""
+    ``dofs="spatial"`` (a policy kwarg, saved with the policy) :class:`GroupSymmetricActor` on D4, on the
+    observation with the measured tilt when ``observe_tilt`` (a policy kwarg too: the group must know the
+    observation's layout)."""
 
-    def __init__(self, *args, dofs: str = "planar", **kwargs):
+    def __init__(self, *args, dofs: str = "planar", observe_tilt: bool = False, **kwargs):
         self.dofs = dofs
+        self.observe_tilt = observe_tilt
         super().__init__(*args, **kwargs)
 
     def _get_constructor_parameters(self) -> dict:
-        # saved with the policy only off the planar default, so a planar policy loads where the kwarg is unknown
-        return super()._get_constructor_parameters() | ({"dofs": self.dofs} if self.dofs != "planar" else {})
+        # saved only off the planar default, so a planar policy loads where the kwargs are unknown
+        extra = {"dofs": self.dofs} if self.dofs != "planar" else {}
+        if self.dofs != "planar" and self.observe_tilt:
+            extra["observe_tilt"] = True
+        return super()._get_constructor_parameters() | extra
 
     def make_actor(self, features_extractor=None) -> Actor:
         actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
         if self.dofs == "planar":
             return SymmetricActor(**actor_kwargs).to(self.device)
-        return GroupSymmetricActor(**actor_kwargs, group=symmetry_group(TaskConfig(dofs=self.dofs))).to(self.device)
+        group = symmetry_group(TaskConfig(dofs=self.dofs, observe_tilt=self.observe_tilt))
+        return GroupSymmetricActor(**actor_kwargs, group=group).to(self.device)
 
 
 def symmetry_error(task: TaskConfig, element: GroupElement, start: dict, steps: int = 25, seed: int = 0) -> float:

@@ -47,6 +47,26 @@ def angles_from_matrix(R: np.ndarray) -> np.ndarray:
     return np.array([a, b, c])
 
 
+def tilt_vector(angles) -> np.ndarray:
+    """The peg's measured tilt (2,) [rad] at hinge angles ``angles`` (3,): the horizontal rotation vector
+    θ û = (θ_x, θ_z) of the shortest rotation that turns the vertical ŷ onto the peg's axis a = R ŷ (forward
+    kinematics), θ = ∠(ŷ, a), û = ŷ × a / |ŷ × a| = (a_z, 0, −a_x) / sin θ.
+
+    Why this and not the hinge angles (r_x, r_z) or the axis's horizontal part (a_x, a_z): it is a
+    pseudovector in the lateral plane, so each D4 element G acts on it *exactly* as det(G) G — the signed
+    permutation the symmetric actor applies to the (r_x, r_z) part of every rotational block — for all 8
+    elements, where the hinge angles follow the quarter turns only to first order (docs/cells3d.md); its
+    norm is the tilt θ exactly, and it does not depend on the yaw about the peg's own axis. To first order
+    it is (r_x, r_z) (the difference is below 0.02° at 9°), and a tilt about z alone is the planar w:
+    (0, w)."""
+    a = rotation_matrix(angles)[:, 1]
+    sine = math.hypot(a[0], a[2])
+    if sine == 0.0:
+        return np.zeros(2)
+    theta = math.atan2(sine, a[1])
+    return (theta / sine) * np.array([a[2], -a[0]])
+
+
 def hinge_axes(angles) -> np.ndarray:
     """(3, 3): the world directions of the three hinge axes (columns) at ``angles``: x, R_x y, R_x R_y z."""
     a, b, _ = (float(v) for v in angles)
