@@ -41,7 +41,7 @@ METHOD_LABELS = {
     "mge-no-freeze": "DDPG-MGE − actor freeze",
     "mge-plateau": "DDPG-MGE + plateau freeze (patience 2)",
     "mge-full": "DDPG-MGE, full-range preset (±9°, tilt input, upright guide)",
-    "mge-robust": "DDPG-MGE, robust preset (other cells, position input, search guide)",
+    "mge-robust": "DDPG-MGE, robust preset (the cell recipe on per-episode cells)",
     "mge-cell": "DDPG-MGE, cell preset (tilt and position input, upright and search guides)",
     "ddpg-cell": "DDPG, cell preset's inputs and plateau freeze",
     "td3-cell": "TD3, cell preset's inputs and plateau freeze",
