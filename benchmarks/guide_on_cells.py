@@ -34,10 +34,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--trials", type=int, default=6, help="mirror pairs per angle (default 6)")
     parser.add_argument("--seed", type=int, default=30300)
     args = parser.parse_args(argv)
+    if args.until > 0 and args.upright <= 0:
+        parser.error("--until is the upright guide's depth: give --upright too")
+    try:
+        cells = parse_cells(args.cells)
+    except ValueError as exc:
+        parser.error(str(exc))
     base = TaskConfig(observe_tilt=True, observe_position=True, tare_sensor=not args.no_tare)
     print(f"guide: upright {args.upright}° until {args.until} mm, search {args.search}, tare {not args.no_tare}; "
           f"{args.trials} mirror pairs per angle 0–3°, seed {args.seed}")
-    for name, changes in parse_cells(args.cells).items():
+    for name, changes in cells.items():
         task = cell_task(base, changes)
         guide = make_guide(task, eta="constant", upright_above_deg=args.upright, search=args.search,
                            upright_until_depth_mm=args.until)

@@ -94,6 +94,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     angles = [float(a) for a in args.angles.split(",")]
+    if not all(a > 0 for a in angles):
+        parser.error("--angles: tilt magnitudes > 0 (0° has no direction)")
     rows = [row for m in methods for row in method_rows(args.out / "runs", m, angles, args.directions, args.trials)]
     if not rows:
         raise SystemExit(f"no policy under {args.out}/runs/{{{args.methods}}}/seed-*/run/")

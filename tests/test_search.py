@@ -198,3 +198,12 @@ def test_an_upright_guide_that_stands_down_inside_follows_a_misaligned_hole(seed
     assert upright.handles(obs)
     obs[task.xi_index] = 6.5 / task.hole_depth_mm
     assert not upright.handles(obs)
+
+
+def test_the_stand_down_depth_needs_the_upright_guide():
+    from vcskill.agents.config import TrainConfig
+    from vcskill.task import ConfigError
+
+    with pytest.raises(ConfigError, match="upright_until_depth_mm"):
+        TrainConfig.from_dict({"method": "mge", "guide": {"upright_until_depth_mm": 6.0}})
+    assert TrainConfig.from_preset("cell", {"method": "mge"}).guide.upright_until_depth_mm == 6.0

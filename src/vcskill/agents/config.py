@@ -259,6 +259,9 @@ class TrainConfig:
         if not isinstance(self.task, TaskConfig):
             raise ConfigError("task", f"must be a TaskConfig, got {type(self.task).__name__}")
         self._validate_environment()
+        if self.guide.upright_until_depth_mm > 0 and not self.guide.upright_above_deg > 0:
+            raise ConfigError("guide.upright_until_depth_mm",
+                              "is the upright guide's; set guide.upright_above_deg > 0 too, or leave it 0")
         if self.guide.upright_above_deg > 0 and not self.task.observe_tilt:
             raise ConfigError("guide.upright_above_deg",
                               "the upright guide reads the measured tilt: set task.observe_tilt")
@@ -420,10 +423,10 @@ PRESET_HELP: dict[str, str] = {
     "paper-learner": "the paper's learner (as 'paper') guided by our exploration planner with the constant η: "
                      "departs from the paper only in the planner",
     "full-range": "the default trained on tilts of ±9°. Departs from the paper as the default, and: the measured "
-                  "tilt as a 14th input, an upright guide before the MPC with DAgger labels (cloning weight 0.6, "
-                  "share 0.25, no self-imitation), the guide's online η capped at the constant",
-    "cell": "the default for learning on a cell other than ours (dry friction, tight clearance, a hole that is "
-            "off). Departs from the paper as the default, and: the measured tilt and the lateral tip position as "
+                  "tilt as an input (planar one, spatial two), an upright guide before the MPC with DAgger labels "
+                  "(cloning weight 0.6, share 0.25, no self-imitation), the guide's online η capped at the constant",
+    "cell": "(planar) the default for learning on a cell other than ours (dry friction, tight clearance, a hole that "
+            "is off). Departs from the paper as the default, and: the measured tilt and the lateral tip position as "
             "inputs, an upright guide (above 0.5°, down to 6 mm) and the search guide before the MPC for I = 20 "
             "episodes with DAgger labels (cloning weight 1.0, share 0.5, no self-imitation), the sensor tared at "
             "every fresh start, the plateau freeze (patience 2)",

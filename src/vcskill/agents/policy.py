@@ -14,7 +14,7 @@ POLICY_FILE = "policy.zip"
 
 @dataclass
 class TrainedPolicy:
-    """A trained learner: ``act(obs (13,) or (14,)) -> action (6,)``, both normalized (the env's default)."""
+    """A trained learner: ``act(obs (obs_dim,)) -> action (act_dim,)`` of its task, normalized (the env's default)."""
 
     model: object
     """The SB3 algorithm (PaperDDPG, SplitTD3 or SplitSAC)."""

@@ -18,7 +18,8 @@ examples:
   vcskill evaluate runs/mge-0 --angles 0:3 --cell "dry imperfect robot"
   vcskill evaluate runs/square-0 --angles 1:3 --directions 8 --trials 3
 
-A spatial task (--env vcskill/PegInHole3D-v0 and the round peg) tilts in every direction: with
+A run trained on a spatial task (`vcskill train --env vcskill/PegInHole3D-v0`, or the round peg) tilts
+in every direction: with
 --directions N, each θ > 0 is tested in N evenly spaced tilt directions (φ = k · 360°/N; a −θ is
 a +θ at φ + 180°), --trials seeded offsets each, and the success is printed per direction.
 """
@@ -154,6 +155,8 @@ def _run_directions(args, policy, task, angles: list[float]) -> int:
         raise UsageError("--directions: a planar task has one tilt axis, tested at +θ and −θ; drop --directions")
     if args.directions < 1:
         raise UsageError(f"--directions: must be ≥ 1, got {args.directions}")
+    if 0 in angles:
+        print("--directions: 0° has no direction; left out")
     angles = [a for a in angles if a > 0]
     if not angles:
         raise UsageError("--directions: give at least one tilt θ > 0 (0° has no direction)")

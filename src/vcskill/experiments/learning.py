@@ -43,8 +43,8 @@ METHOD_LABELS = {
     "mge-full": "DDPG-MGE, full-range preset (±9°, tilt input, upright guide)",
     "mge-robust": "DDPG-MGE, robust preset (the cell recipe on per-episode cells)",
     "mge-cell": "DDPG-MGE, cell preset (tilt and position input, upright and search guides)",
-    "ddpg-cell": "DDPG, cell preset's inputs and plateau freeze",
-    "td3-cell": "TD3, cell preset's inputs and plateau freeze",
+    "ddpg-cell": "DDPG, cell preset (its inputs, tare and plateau freeze; no self-imitation)",
+    "td3-cell": "TD3, cell preset (its inputs, tare and plateau freeze; no self-imitation)",
     "mge-9": "DDPG-MGE trained on ±9°",
     "mge-axis": "DDPG-MGE, reference starts on the axis",
     "mge-guide-prior": "DDPG-MGE, guide on the prior (13) alone",
@@ -68,7 +68,8 @@ VARIANTS = {"mge-no-eta": ("mge", {"guide": {"eta": "constant"}}),
             # past the training range (issue 12; docs/results.md)
             "mge-full": ("mge", PRESETS["full-range"]), "mge-9": ("mge", {"task": {"train_angle_range_deg": 9.0}}),
             "mge-robust": ("mge", PRESETS["robust"]),
-            # learning on the user's cell; DDPG and TD3 get the same inputs and freeze (they have no guide)
+            # learning on the user's cell; DDPG and TD3 under the same preset: its inputs, tare and freeze
+            # act, its guides do not (they have none), and like MGE they clone no own successes
             **{f"{m}-cell": (m, PRESETS["cell"]) for m in ("mge", "ddpg", "td3")},
             "mge-axis": ("mge", {"task": {"start_reference": "axis"}}),
             # the paper's two claims as learning ablations (issue 23; docs/results.md "The paper's

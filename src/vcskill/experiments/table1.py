@@ -175,9 +175,11 @@ def controller_markdown(errors: np.ndarray, names: list[str], episodes: list[Epi
                            "uniform actions)", order=("heuristic", "push", "random"))
 
 
-def component_markdown(residuals: np.ndarray, names: list[str]) -> str:
-    """Mean error norm of each block of eq. (8): which part of the state a model gets wrong."""
-    blocks = {"e": slice(0, 3), "f": slice(3, 6), "Δf": slice(6, 9), "Δx": slice(9, 12), "ξ": slice(12, 13)}
+def component_markdown(residuals: np.ndarray, names: list[str], task: TaskConfig | None = None) -> str:
+    """Mean error norm of each block of eq. (8) (sized by ``task``; planar by default): which part of the
+    state a model gets wrong."""
+    slices = (task or TaskConfig()).obs_slices
+    blocks = {"e": slices["e"], "f": slices["f"], "Δf": slices["df"], "Δx": slices["dx"], "ξ": slices["xi"]}
     lines = ["**Mean error per block of the state (normalized units)**", "",
              "| model | " + " | ".join(blocks) + " |", "|---|" + "---|" * len(blocks)]
     for j, name in enumerate(names):
@@ -296,7 +298,7 @@ def run_table1(
         "Winning rate: among the four paper models (ties split the credit). The rows below them are extra: "
         "a plain 50/50 average, KLMF with eq. (14)'s propagated P or eq. (12)'s R, KLMF fitted to the "
         "prior's residual, and the prior / KLMF with η estimated online from R_fitting (docs/models.md).\n",
-        component_markdown(residuals, names),
+        component_markdown(residuals, names, task),
         controller_markdown(errors, names, episodes),
     ]
     result = {"rows": rows, "rows_full_buffer": rows_full, "n_tuples": len(errors), "episodes": len(episodes)}
