@@ -27,8 +27,11 @@ from vcskill.files import atomic_write_text
 def method_rows(runs: Path, method: str, angles: list[float], directions: int, trials: int) -> list[dict]:
     """One row per (seed, φ, θ) of the method's delivered policies."""
     rows = []
-    for run in sorted((runs / method).glob("seed-*/run/policy.zip"), key=lambda p: int(p.parts[-3][5:])):
-        seed = int(run.parts[-3][5:])
+    def seed_of(path: Path) -> int:  # OUT/runs/METHOD/seed-N/run/policy.zip -> N
+        return int(path.parts[-3].removeprefix("seed-"))
+
+    for run in sorted((runs / method).glob("seed-*/run/policy.zip"), key=seed_of):
+        seed = seed_of(run)
         policy = load_policy(run)
         results = evaluate_directions(policy.act, policy.config.task, angles, directions, trials,
                                       seed=TABLE2_SEED_OFFSET + seed + 1)

@@ -155,8 +155,8 @@ class TaskConfig:
     reading the paper's symbol "initial angle error e_w" suggests; docs/task.md)."""
     observe_tilt: bool = False
     """Append the measured tilt of the peg (forward kinematics, in the robot's frame — the nominal hole axis,
-    not a misaligned hole's (``hole_axis_deg``); normalized by
-    workspace_angle_deg) to observation (8), for the learner only — the models and the planner see (8).
+    not a misaligned hole's (``hole_axis_deg``); normalized by workspace_angle_deg) to observation (8), for
+    the learner only — the models and the planner see (8).
     Planar: w, a 14th entry; spatial: the tilt about x and about z, two entries after the 25
     (``vcskill.sim.robot3d.tilt_vector``). Not the paper's (False); docs/task.md, "Observation"."""
     force_noise_N: float = 0.0

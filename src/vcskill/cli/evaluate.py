@@ -19,9 +19,9 @@ examples:
   vcskill evaluate runs/square-0 --angles 1:3 --directions 8 --trials 3
 
 A run trained on a spatial task (`vcskill train --env vcskill/PegInHole3D-v0`, or the round peg) tilts
-in every direction: with
---directions N, each θ > 0 is tested in N evenly spaced tilt directions (φ = k · 360°/N; a −θ is
-a +θ at φ + 180°), --trials seeded offsets each, and the success is printed per direction.
+in every direction: with --directions N, each θ > 0 is tested in N evenly spaced tilt directions
+(φ = k · 360°/N; a −θ is a +θ at φ + 180°), --trials seeded offsets each, and the success is printed
+per direction.
 """
 
 from __future__ import annotations
@@ -142,10 +142,7 @@ def run(args: argparse.Namespace) -> int:
     header = header_for(task)
     _print_table(header, rows)
     if args.csv:
-        from vcskill.files import atomic_write_text
-
-        atomic_write_text(args.csv, "\n".join(",".join(row) for row in [header, *rows]) + "\n")
-        print(f"wrote {args.csv}")
+        _write_csv(args.csv, header, rows)
     return 0
 
 
@@ -167,25 +164,27 @@ def _run_directions(args, policy, task, angles: list[float]) -> int:
     print(f"{policy.path}: {config.method}, seed {config.seed}, deterministic; {args.trials} seeded offsets per "
           f"(direction, θ) (--seed {args.seed})")
     directions = sorted({d for _, d in results})
-    head = ["φ [°] \\ θ [°]", *(f"{a:g}" for a in angles), "all"]
-    table = [head]
-    for d in directions:
-        mine = [results[(a, d)] for a in angles]
-        table.append([f"{d:g}", *(f"{r.success_rate:.2f}" for r in mine),
-                      f"{sum(r.success_rate * r.trials for r in mine) / sum(r.trials for r in mine):.2f}"])
-    worst = min(r.success_rate for r in results.values())
-    overall = sum(r.success_rate * r.trials for r in results.values()) / sum(r.trials for r in results.values())
-    widths = [max(len(row[i]) for row in table) for i in range(len(head))]
-    print("\n".join("  ".join(c.rjust(w) for c, w in zip(row, widths, strict=True)) for row in table))
-    print(f"all directions {overall:.2f}; worst (direction, θ) cell {worst:.2f}")
+    table = [[f"{d:g}", *(f"{results[(a, d)].success_rate:.2f}" for a in angles),
+              f"{_pooled_rate([results[(a, d)] for a in angles]):.2f}"] for d in directions]
+    _print_table(["φ [°] \\ θ [°]", *(f"{a:g}" for a in angles), "all"], table)
+    print(f"all directions {_pooled_rate(list(results.values())):.2f}; worst (direction, θ) cell "
+          f"{min(r.success_rate for r in results.values()):.2f}")
     if args.csv:
-        from vcskill.files import atomic_write_text
-
-        header = ["direction_deg", *header_for(task)]
-        rows = [[f"{d:g}", *_row(results[(a, d)])] for d in directions for a in angles]
-        atomic_write_text(args.csv, "\n".join(",".join(row) for row in [header, *rows]) + "\n")
-        print(f"wrote {args.csv}")
+        _write_csv(args.csv, ["direction_deg", *header_for(task)],
+                   [[f"{d:g}", *_row(results[(a, d)])] for d in directions for a in angles])
     return 0
+
+
+def _pooled_rate(summaries) -> float:
+    """The success rate over all trials of several summaries."""
+    return sum(r.success_rate * r.trials for r in summaries) / sum(r.trials for r in summaries)
+
+
+def _write_csv(path, header: list[str], rows: list[list[str]]) -> None:
+    from vcskill.files import atomic_write_text
+
+    atomic_write_text(path, "\n".join(",".join(row) for row in [header, *rows]) + "\n")
+    print(f"wrote {path}")
 
 
 HEADER = ["angle_deg", "trials", "success_rate", "steps_to_insert", "overload_rate", "out_of_workspace_rate",

@@ -53,12 +53,9 @@ class PurePushController(_Scripted):
         pass
 
     def physical_action(self, obs: np.ndarray, info: dict) -> np.ndarray:
-        stiffness = np.asarray(self.stiffness, dtype=float)
-        if stiffness.size != self.task.n_dof:
-            stiffness = stiffness[list(self.task.dof_kinds)]
         delta = np.zeros(self.task.n_dof)
         delta[1] = -self.step_mm * 1e-3  # y, the insertion axis, in both DOF sets
-        return np.concatenate([delta, stiffness])
+        return np.concatenate([delta, self.task.per_dof(self.stiffness)])
 
 
 @dataclass

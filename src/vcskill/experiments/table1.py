@@ -87,7 +87,7 @@ class ExploringController:
         self.scripted = None
 
     def reset(self) -> None:
-        rng, kinds = self.rng, list(self.task.dof_kinds)
+        rng = self.rng
         if self.task.dofs == "planar":
             self.kind = str(rng.choice(["heuristic", "push", "random"], p=[0.4, 0.4, 0.2]))
         else:
@@ -95,7 +95,7 @@ class ExploringController:
         if self.kind == "heuristic":
             self.scripted = RecoveryHeuristic(self.task)
         else:
-            low, high = (np.asarray(bound)[kinds] for bound in self.STIFFNESS_RANGE)
+            low, high = (self.task.per_dof(bound) for bound in self.STIFFNESS_RANGE)
             stiffness = rng.uniform(low, high)
             self.scripted = PurePushController(self.task, stiffness=tuple(stiffness),
                                                step_mm=float(rng.uniform(0.2, 1.0)))
