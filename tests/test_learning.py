@@ -173,6 +173,32 @@ def test_the_freeze_sets_the_actor_rate_to_zero_once_every_start_inserts(tmp_pat
     trainer.model.train(gradient_steps=1, batch_size=4)
     expected_actor = 0.0 if cut_at <= 4 else 3e-4
     assert trainer.model.actor.optimizer.param_groups[0]["lr"] == expected_actor
+
+
+def test_a_frozen_actor_is_not_rolled_out_again_and_its_evaluation_is_the_same(tmp_path, monkeypatch):
+    """Evaluations of bit-identical actor weights reuse the last episodes: rolled out again, the frozen
+    actor gives exactly the reused return; a learning actor is rolled out at every evaluation."""
+    from vcskill.agents.callbacks import PeriodicEvaluation
+    from vcskill.agents.training import Trainer
+    from vcskill.task import TaskConfig
+
+    monkeypatch.setattr("vcskill.agents.callbacks.EVAL_STARTS", 2)
+    config = TrainConfig.from_dict({"method": "ddpg", "episodes": 6, "task": TaskConfig(max_steps=5),
+                                    "run": {"eval_every": 1, "tensorboard": False}})
+    trainer = Trainer.fresh(config, tmp_path)
+    evaluation = next(c for c in trainer.callbacks if isinstance(c, PeriodicEvaluation))
+    real, calls = evaluation.evaluate, []
+    evaluation.evaluate = lambda policy: calls.append(1) or real(policy)
+    for _ in range(2):
+        trainer.run_episode()
+    assert len(calls) == 2  # learning: rolled out each time
+    trainer.model.actor_learning_rate = 0.0  # frozen from here
+    for _ in range(3):
+        trainer.run_episode()
+    assert len(calls) == 2  # the weights of the last evaluation, frozen: reused
+    outcomes, _, _ = real(trainer.deterministic_policy)
+    assert trainer.records[-1].eval_return == float(np.mean([o.episode_return for o in outcomes]))
+    assert trainer.records[-1].eval_return == trainer.records[-2].eval_return
     assert trainer.model.critic.optimizer.param_groups[0]["lr"] == 1e-4
 
 

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Protocol
 
 import numpy as np
+import torch
 
 from vcskill.agents.diagnostics import DIAGNOSTICS_FILE, Diagnostics, learner_diagnostics
 from vcskill.agents.evaluation import evaluate_starts
@@ -37,19 +38,32 @@ class EpisodeCallback(Protocol):
 
 
 class PeriodicEvaluation:
-    """Deterministic evaluation every ``every`` episodes on EVAL_STARTS fixed starts, with diagnostics."""
+    """Deterministic evaluation every ``every`` episodes on EVAL_STARTS fixed starts, with diagnostics.
+
+    An actor whose weights are bit-identical to the last evaluated ones (a frozen actor) is not
+    rolled out again: its episodes are those of the last evaluation (each start is a fixed,
+    reseeded, fresh start, so they are the same), and only the critic's diagnostics are new. A run
+    frozen early spends most of its evaluation time there (110 episodes on the round 3D cell: 233 of
+    549 s)."""
 
     def __init__(self, every: int, task: TaskConfig, gamma: float, out_dir: Path, starts: int | None = None):
         self.every, self.task, self.gamma = int(every), task, float(gamma)
         self.starts = evaluation_starts(task, EVAL_STARTS if starts is None else starts)
         self.diagnostics = Diagnostics(Path(out_dir) / DIAGNOSTICS_FILE)
         self._env: PegInHoleEnv | None = None
+        self._last: tuple[dict, tuple] | None = None
+        """(the actor's weights, the evaluation of them) of the last evaluation."""
 
     def on_episode_end(self, trainer, record: EpisodeRecord) -> None:
         if record.episode % self.every:
             return
         started = time.perf_counter()
-        outcomes, first_obs, discounted = self.evaluate(trainer.deterministic_policy)
+        actor = {k: v.detach().clone() for k, v in trainer.model.policy.actor.state_dict().items()}
+        if self._last is not None and _same_weights(self._last[0], actor):
+            outcomes, first_obs, discounted = self._last[1]
+        else:
+            outcomes, first_obs, discounted = self.evaluate(trainer.deterministic_policy)
+            self._last = (actor, (outcomes, first_obs, discounted))
         trainer.eval_time_s += time.perf_counter() - started
         record.eval_success = sum(o.success for o in outcomes) / len(outcomes)
         record.eval_return = float(np.mean([o.episode_return for o in outcomes]))
@@ -70,6 +84,10 @@ class PeriodicEvaluation:
 
         outcomes = evaluate_starts(policy, self._env, self.starts, on_step=add)
         return outcomes, first_obs, returns
+
+
+def _same_weights(a: dict, b: dict) -> bool:
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
 
 
 PLATEAU_LEVEL = 0.8

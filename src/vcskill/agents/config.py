@@ -186,11 +186,11 @@ class RunConfig:
     freeze_actor: bool = True
     """Once a periodic evaluation inserts from every start, the actor's learning rate goes to 0
     (the critic keeps learning); false = the paper's constant rate."""
-    plateau_patience: int = 0
-    """With the freeze: once the best periodic evaluation is ≥ PLATEAU_LEVEL (0.8) and this many
-    evaluations in a row fall below it, the actor gets the best evaluated weights back and is frozen
-    (a learner that plateaus short of 1.0 does not drift; needs keep_best_policy; 0 = off, the
-    default's behaviour; docs/agents.md, "The plateau freeze")."""
+    plateau_patience: int = 3
+    """Part of the freeze (acts only with freeze_actor and keep_best_policy): once the best periodic
+    evaluation is ≥ PLATEAU_LEVEL (0.8) and this many evaluations in a row fall below it, the actor
+    gets the best evaluated weights back and is frozen, so a learner that plateaus short of 1.0 does
+    not drift (0 = off: the paper, full-range; docs/agents.md, "The plateau freeze")."""
     keep_best_policy: bool = True
     """The run delivers (policy.zip) the policy of its best periodic evaluation on the training-range
     starts (the latest among ties), not its last; the last is kept as final_policy.zip (paper: the last)."""
@@ -203,9 +203,6 @@ class RunConfig:
         _integer(self, "run", "eval_every", 0)
         _integer(self, "run", "checkpoint_every", 1)
         _integer(self, "run", "plateau_patience", 0)
-        if self.plateau_patience and not (self.freeze_actor and self.keep_best_policy):
-            raise ConfigError("run.plateau_patience", "restores the best evaluated weights and freezes the actor: "
-                              "needs run.freeze_actor and run.keep_best_policy")
         for name in ("freeze_actor", "keep_best_policy", "tensorboard"):
             _boolean(self, "run", name)
         if not self.eval_every:
@@ -383,7 +380,7 @@ def merge_changes(base: dict, changes: dict) -> dict:
 _PAPER_LEARNER = {"learner": {"actor_noise_scale": 1.0, "symmetric_actor": False},
                   "cloning": {"weight": 0.0, "self_imitation": False},
                   "guide": {"eta": "constant"},
-                  "run": {"freeze_actor": False, "keep_best_policy": False}}
+                  "run": {"freeze_actor": False, "keep_best_policy": False, "plateau_patience": 0}}
 
 # What a peg on a dry edge needs is to be upright before it is pushed (the upright guide, standing down
 # inside, where the hole's own axis rules) and slid over to the opening when it missed it (the search
@@ -399,9 +396,11 @@ PRESETS: dict[str, dict] = {
     "paper": merge_changes(_PAPER_LEARNER, {"guide": {"planner": "paper"}}),
     "paper-learner": _PAPER_LEARNER,
     # beyond the paper: a user's real ±9° uncertainty (docs/agents.md, "Full range")
+    # (no plateau freeze: its learners sit at 0.8-0.9 for 20-50 episodes before they reach 1.0)
     "full-range": {"task": {"train_angle_range_deg": 9.0, "observe_tilt": True},
                    "guide": {"upright_above_deg": 3.0, "eta": "optimistic"},
-                   "cloning": {"self_imitation": False, "guide_share": 0.25, "weight": 0.6}},
+                   "cloning": {"self_imitation": False, "guide_share": 0.25, "weight": 0.6},
+                   "run": {"plateau_patience": 0}},
     # beyond the paper: learn on the user's cell — dry friction, a tight or loose hole, a hole that is
     # off (issue 20; docs/search.md, "Learning on the user's cell")
     "cell": _CELL,
@@ -416,7 +415,8 @@ PRESETS: dict[str, dict] = {
 PRESET_HELP: dict[str, str] = {
     "default": "the measured recipe. Departs from the paper in: cloning of the guide's steps and own successes "
                "(weight 0.4), symmetric actor, actor noise 0.1, the exploration planner (docs/planning.md), η "
-               "estimated online, the actor frozen once learned, the best evaluated policy delivered",
+               "estimated online, the actor frozen once learned or once it plateaus, the best evaluated policy "
+               "delivered",
     "paper": "the paper's literal Algorithm 1: DDPG with σ 0.2, the bare one-step iLQG on the cost of eq. (10, 11) "
              "on the paper's KLMF (η 0.99) for I = 10 episodes, no cloning, the last policy. Departs from the "
              "paper in nothing we know of",
@@ -487,7 +487,7 @@ def upgrade_flat(values: dict) -> dict:
     """A config of the flat form (a run or policy saved before issue 19) in today's nested form: moved
     fields to their place, removed ones dropped (they held their defaults in every preset), the task's
     η dropped (the planner's now). What the old code did is kept: without evaluations neither the
-    freeze nor the best policy ever acted."""
+    freeze nor the best policy ever acted, and there was no plateau freeze."""
     nested: dict = {}
     for key, value in values.items():
         place = FLAT_KEYS.get(key, "")
@@ -504,6 +504,7 @@ def upgrade_flat(values: dict) -> dict:
             if values["model_eta_online"] else "constant"
     if "consolidate_lr_factor" in values:
         run["freeze_actor"] = values["consolidate_lr_factor"] < 1
+    run.setdefault("plateau_patience", 0)  # the flat form predates the plateau freeze
     if not run.get("eval_every", 0):
         run.update(eval_every=0, freeze_actor=False, keep_best_policy=False)
     return nested
