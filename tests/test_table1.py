@@ -33,3 +33,16 @@ def test_reproduce_table1_writes_files(tmp_path, capsys):
 def test_reproduce_rejects_bad_tuples(capsys):
     assert main(["reproduce", "table1", "--tuples", "3"]) == 2
     assert "--tuples" in capsys.readouterr().err
+
+
+def test_a_task_the_paper_has_no_table_of_gets_no_paper_numbers():
+    """The paper's Table I is planar: a 3D table leaves its paper columns empty, a planar one fills them."""
+    import numpy as np
+
+    from vcskill.experiments.table1 import PAPER_MODELS, markdown_table, summarize
+
+    errors = np.random.default_rng(0).random((20, len(PAPER_MODELS)))
+    names = list(PAPER_MODELS)
+    assert "0.1513" in markdown_table(summarize(errors, names), "planar")
+    spatial = summarize(errors, names, {})
+    assert all(r["paper_mean_error"] is None for r in spatial) and "0.1513" not in markdown_table(spatial, "3D")

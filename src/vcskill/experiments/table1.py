@@ -195,14 +195,15 @@ def winning_rates(errors: np.ndarray) -> np.ndarray:
     return (winners / winners.sum(axis=1, keepdims=True)).mean(axis=0)
 
 
-def summarize(errors: np.ndarray, names: list[str]) -> list[dict]:
-    """Table rows: the four paper models compete for the winning rate; extra rows get it 5-way."""
+def summarize(errors: np.ndarray, names: list[str], paper_table: dict = PAPER_TABLE1) -> list[dict]:
+    """Table rows: the four paper models compete for the winning rate; extra rows get it 5-way;
+    ``paper_table``'s numbers beside them (empty for a task the paper has no Table I of)."""
     paper_cols = [names.index(m) for m in PAPER_MODELS]
     win4 = winning_rates(errors[:, paper_cols])
     win_all = winning_rates(errors)
     rows = []
     for j, name in enumerate(names):
-        paper = PAPER_TABLE1.get(name, (None, None, None))
+        paper = paper_table.get(name, (None, None, None))
         rows.append({
             "model": name,
             "winning_rate": float(win4[paper_cols.index(j)]) if j in paper_cols else None,
@@ -285,9 +286,10 @@ def run_table1(
     names = list(factories)
     residuals, steps = online_residuals(episodes, factories)
     errors = np.linalg.norm(residuals, axis=2)
-    rows = summarize(errors, names)
+    paper_table = PAPER_TABLE1 if task.dofs == "planar" else {}  # the paper's Table I is planar
+    rows = summarize(errors, names, paper_table)
     full = steps >= 5
-    rows_full = summarize(errors[full], names)
+    rows_full = summarize(errors[full], names, paper_table)
     write_csv(out / "table1.csv", rows)
     np.savez_compressed(out / "table1_errors.npz", errors=errors, steps=steps, names=np.array(names))
     plot_errors(errors, names, out / "table1_errors.png")
@@ -297,7 +299,9 @@ def run_table1(
         markdown_table(rows_full, f"Tuples with a full fitting buffer (step ≥ n = 5 in its episode; {full.sum()})"),
         "Winning rate: among the four paper models (ties split the credit). The rows below them are extra: "
         "a plain 50/50 average, KLMF with eq. (14)'s propagated P or eq. (12)'s R, KLMF fitted to the "
-        "prior's residual, and the prior / KLMF with η estimated online from R_fitting (docs/models.md).\n",
+        "prior's residual, and the prior / KLMF with η estimated online from R_fitting (docs/models.md)."
+        + ("" if paper_table else f" The paper's Table I is planar: it has no numbers for this {task.dofs} task.")
+        + "\n",
         component_markdown(residuals, names, task),
         controller_markdown(errors, names, episodes),
     ]
