@@ -119,9 +119,9 @@ class StiffnessRobot3D(StiffnessRobotN):
         """Height of the highest point of the round peg's bottom band [m] (from the current kinematics; for the
         mesh band an upper bound)."""
         R, rf, _ = self._band_geometry
-        u = self.data.xmat[self._peg_body].reshape(3, 3)[:, 1]
-        centre = self.data.xpos[self._peg_body, 1] + (rf + _BAND_HALF) * u[1]
-        return float(centre + _BAND_HALF * abs(u[1]) + (R - rf) * math.sqrt(max(0.0, 1 - u[1] ** 2)) + rf)
+        uy = self.data.xmat[self._peg_body, 4]  # the vertical component of the peg's axis (xmat[1, 1])
+        centre = self.data.xpos[self._peg_body, 1] + (rf + _BAND_HALF) * uy
+        return float(centre + _BAND_HALF * abs(uy) + (R - rf) * math.sqrt(max(0.0, 1 - uy ** 2)) + rf)
 
     def _set_deep(self, deep: bool) -> None:
         if deep != self._deep:

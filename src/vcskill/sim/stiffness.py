@@ -190,26 +190,31 @@ class StiffnessRobotN:
             # the budget in refined substeps: a base substep costs settle_refine_factor, a refined one 1
             budget, cost = p.settle_max_substeps * p.settle_refine_factor, p.settle_refine_factor
         limit, spent = budget, 0
+        # views into MjData's buffers (valid across mj_step), and the loop's constants, fetched once: the checks
+        # below run after every chunk of a few substeps, where numpy's per-call overhead is a visible share
+        qpos, qvel, act = self.data.qpos[:n], self.data.qvel[:n], self.data.act[:n]
+        linear, stiffness, speed_tol = qpos[: self._n_linear], self.realized_stiffness, self._speed_tol
+        filter_tol, reference = 1e-3 * speed_tol, self.reference
+        chunk, min_substeps, chunk_fn = p.settle_chunk, p.settle_min_substeps, self._chunk
         self.model.opt.timestep = timestep
         try:
             while spent < limit:
                 if not retry and cost > 1 and substeps >= p.settle_refine_after:
                     # not settled yet: a chattering contact settles at a finer step (PhysicsConfig)
                     self.model.opt.timestep, cost = p.timestep / p.settle_refine_factor, 1
-                self._chunk(p.settle_chunk)
-                substeps += p.settle_chunk
-                spent += cost * p.settle_chunk
-                qpos, qvel = self.data.qpos[:n], self.data.qvel[:n]
-                if (not (np.all(np.isfinite(qpos)) and np.all(np.isfinite(qvel)))
-                        or np.any(np.abs(qpos[: self._n_linear]) > 1.0)):
+                chunk_fn(chunk)
+                substeps += chunk
+                spent += cost * chunk
+                if (not (np.isfinite(qpos).all() and np.isfinite(qvel).all())
+                        or (np.abs(linear) > 1.0).any()):
                     diverged = True
                     break
-                peak = np.maximum(peak, np.abs(self.realized_stiffness * (self.data.act[:n] - qpos)))
+                np.maximum(peak, np.abs(stiffness * (act - qpos)), out=peak)
                 # (settle_min_substeps counts substeps: at the retry's finer step a shorter time, but the
                 # reference filter's own check below still applies)
-                if substeps >= p.settle_min_substeps and np.all(np.abs(qvel) < self._speed_tol):
+                if substeps >= min_substeps and (np.abs(qvel) < speed_tol).all():
                     # at rest and the reference filter has caught up with x_d
-                    if np.all(np.abs(self.data.act[:n] - self.reference) < 1e-3 * self._speed_tol):
+                    if (np.abs(act - reference) < filter_tol).all():
                         settled = True
                         break
                 if not retry and spent >= limit == budget and self._residual() > p.settle_residual_tol:
