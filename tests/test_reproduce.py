@@ -7,7 +7,7 @@ import os
 import pytest
 
 from vcskill.cli import main
-from vcskill.experiments.sweep import Job, run_sweep
+from vcskill.experiments.sweep import Job, cached, run_sweep
 
 EXPECTED = [
     "table1.csv", "table1.md", "table1_errors.png", "table1_ablation.csv",
@@ -88,3 +88,18 @@ def test_a_training_job_with_new_parameters_is_not_served_from_the_old_run(tmp_p
     shorter = run_sweep([Job("ddpg/seed-0", "vcskill.experiments.learning:training_job", {**job, "episodes": 1})],
                         tmp_path, workers=1, show_progress=False)["ddpg/seed-0"]
     assert len(shorter["result"]["returns"]) == 1
+
+
+def test_a_run_trained_with_another_recipe_is_trained_again(tmp_path):
+    """Same parameters, but the cached run's saved recipe is not what the code would train now (a default
+    changed since): the sweep trains it again instead of serving the old result."""
+    job = Job("ddpg/seed-0", "vcskill.experiments.learning:training_job",
+              {"method": "ddpg", "seed": 0, "episodes": 1, "eval_every": 0, "angles": [0.0]})
+    run_sweep([job], tmp_path, workers=1, show_progress=False)
+    config = tmp_path / "ddpg" / "seed-0" / "run" / "config.toml"
+    today = config.read_text()
+    assert cached(job, tmp_path) is not None
+    config.write_text(today.replace("actor_noise_scale = 0.5", "actor_noise_scale = 0.7"))
+    assert cached(job, tmp_path) is None
+    run_sweep([job], tmp_path, workers=1, show_progress=False)
+    assert config.read_text() == today and cached(job, tmp_path) is not None

@@ -160,3 +160,17 @@ def training_job(params: dict, out_dir: Path) -> dict:
         "lppr_events": events,
         "lppr_count": int(np.sum([r.lppr_events for r in records])),
     }
+
+
+def _trained_with_todays_recipe(params: dict, out_dir: Path) -> bool:
+    """The sweep's cache check for :func:`training_job`: the cached run was trained with the recipe
+    :func:`job_config` gives for ``params`` now, so a changed default (or preset) trains it again."""
+    from vcskill.agents.training import read_run_config
+
+    try:
+        return read_run_config(Path(out_dir) / "run") == job_config(params)
+    except (FileNotFoundError, ValueError, KeyError):
+        return False
+
+
+training_job.is_current = _trained_with_todays_recipe

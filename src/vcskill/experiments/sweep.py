@@ -3,7 +3,8 @@
 A job names an importable function ``"package.module:function"`` that takes
 ``(params: dict, out_dir: Path)`` and returns a JSON-serializable dict. Finished jobs are cached
 on disk (``<root>/<key>/result.json``, written atomically with the job's parameters), so an
-interrupted sweep resumes where it stopped and a finished one is not recomputed. A job that
+interrupted sweep resumes where it stopped and a finished one is not recomputed (a training run
+only while it was trained with today's recipe: ``learning.training_job.is_current``). A job that
 raises is recorded as failed (with its traceback) and retried on the next run; the other jobs
 go on.
 """
@@ -64,7 +65,8 @@ def execute_job(job: Job, root: str) -> dict:
 
 
 def cached(job: Job, root: Path) -> dict | None:
-    """The cached record of a finished job with the same parameters, or None."""
+    """The cached record of a finished job with the same parameters, or None; a job function with an
+    ``is_current(params, out_dir)`` attribute also decides whether its cached outcome still holds."""
     path = root / job.key / "result.json"
     if not path.exists():
         return None
@@ -73,7 +75,10 @@ def cached(job: Job, root: Path) -> dict | None:
     except json.JSONDecodeError:
         return None
     same = json.dumps(record.get("params"), sort_keys=True) == json.dumps(job.params, sort_keys=True, default=float)
-    return record if same and record.get("status") == "done" else None
+    if not (same and record.get("status") == "done"):
+        return None
+    is_current = getattr(_resolve(job.fn), "is_current", None)
+    return record if is_current is None or is_current(dict(job.params), path.parent) else None
 
 
 def run_sweep(
