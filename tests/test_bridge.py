@@ -169,6 +169,85 @@ def test_same_seed_identical_in_process_and_through_the_bridge(normalized, on_ov
         assert counts["lppr"] >= 1, counts
 
 
+CELL_INPUTS = {"observe_tilt": True, "observe_position": True}  # the cell preset's learner inputs
+
+
+@pytest.mark.parametrize("case", ["planar", "planar-off-centre", "spatial"])
+def test_the_learner_inputs_are_identical_in_process_and_through_the_bridge(case):
+    """The measured tilt and lateral tip position (observe_tilt, observe_position: the cell preset's inputs)
+    are the learner's: the robot sends (8) and ``info.pose``, ``info.tip_position``; the client appends them
+    with the local env's function. Same seed and actions give the same floats, bit for bit, through resets,
+    overloads and LPPR recoveries. "planar": the learner asks for the inputs of a robot that does not announce
+    them; "planar-off-centre": the robot announces them (a compliance centre 20 mm above the tip, where the
+    tip is not the pose's x) and the learner passes no task, physical units; "spatial": the two tilt entries."""
+    spatial = case == "spatial"
+    if spatial:
+        robot_task = TaskConfig(dofs="spatial", max_steps=8)
+        learner_task, kwargs = robot_task.replace(observe_tilt=True), {"task": robot_task.replace(observe_tilt=True)}
+    elif case == "planar":
+        robot_task = TaskConfig(max_steps=30)
+        learner_task, kwargs = robot_task.replace(**CELL_INPUTS), {"task": robot_task.replace(**CELL_INPUTS)}
+    else:
+        robot_task = learner_task = TaskConfig(max_steps=30, compliance_center_mm=20.0, **CELL_INPUTS)
+        kwargs = {"normalized": False}
+    normalized = kwargs.get("normalized", True)
+    n_steps = 20 if spatial else 200
+    with SimServer(port=0, task=robot_task) as server:
+        remote = RemotePegInHoleEnv(server.url, **kwargs)
+        local = PegInHoleEnv(learner_task, normalized=normalized)
+        assert remote.task == learner_task and remote.observation_space == local.observation_space
+        assert remote.observation_space.shape == (learner_task.state_dim + 2,)  # 13 + 2 planar, 25 + 2 spatial
+        r_obs, _ = remote.reset(seed=11)
+        l_obs, l_info = local.reset(seed=11)
+        counts = {"episodes": 1, "overload": 0, "recovered": 0, "off_centre": 0}
+        rng, actions = np.random.default_rng(3), _policy_actions(n_steps, seed=5)
+        for i in range(n_steps + 1):
+            np.testing.assert_array_equal(r_obs, l_obs)
+            assert r_obs.dtype == np.float32
+            # what the appended entries are: forward kinematics of the robot's pose, as the local robot has it
+            pose, tip = local.robot.pose, local.robot.tip_position
+            n = learner_task.state_dim
+            if spatial:
+                from vcskill.sim.robot3d import tilt_vector
+
+                np.testing.assert_array_equal(r_obs[n:], (tilt_vector(pose[3:]) / learner_task.tilt_scale)
+                                              .astype(np.float32))
+            else:
+                scale = (learner_task.tilt_scale, learner_task.position_scale) if normalized else (1.0, 1.0)
+                assert r_obs[n] == np.float32(pose[2] / scale[0]) and r_obs[n + 1] == np.float32(tip[0] / scale[1])
+                counts["off_centre"] += bool(abs(tip[0] - pose[0]) > 1e-6)
+            if i == n_steps:
+                break
+            if spatial:
+                action = rng.uniform(-1, 1, 12).astype(np.float32)
+            else:
+                action = actions[i]
+                if not normalized:
+                    action = (denormalize_action(np.clip(action, -1, 1), learner_task) * 1.2).astype(np.float32)
+            r, l_ = remote.step(action), local.step(action)
+            assert r[1] == l_[1] and r[2] == l_[2] and r[3] == l_[3]
+            np.testing.assert_array_equal(r[4]["tip_position"], l_[4]["tip_position"])
+            r_obs, l_obs = r[0], l_[0]
+            counts["overload"] += l_[4]["overload"]
+            if r[2] or r[3]:
+                (r_obs, _), (l_obs, l_info) = remote.reset(), local.reset()
+                counts["episodes"] += 1
+                counts["recovered"] += l_info["start"] == "recovered"
+        remote.close()
+    if not spatial:  # the sequence went through the paths that matter
+        assert counts["episodes"] >= 4 and counts["overload"] >= 2 and counts["recovered"] >= 1, counts
+    if case == "planar-off-centre":  # there the tip is not the pose's x: the wire's tip_position is needed
+        assert counts["off_centre"] >= 50, counts
+
+
+def test_the_learners_inputs_need_a_robot_that_can_give_them():
+    """The lateral position is planar only: a learner asking for it refuses a six-DOF robot, and keeps no slot."""
+    with SimServer(port=0, task=TaskConfig(dofs="spatial")) as server:
+        with pytest.raises(ValueError, match="observe_position"):
+            RemotePegInHoleEnv(server.url, task=TaskConfig(observe_position=True))
+        assert wait_until(lambda: not server.has_learner, 2.0) is not None
+
+
 @pytest.mark.filterwarnings("ignore:.*Box observation space:UserWarning")
 @pytest.mark.filterwarnings("ignore:.*symmetric and normalized space:UserWarning")
 def test_remote_env_passes_the_gymnasium_checker(server):
@@ -704,9 +783,12 @@ def test_client_argument_errors(server):
     assert parse_robot_url("tcp://[::1]:7000") == ("::1", 7000)
     with pytest.raises(ValueError, match="max_steps"):
         RemotePegInHoleEnv(server.url, task=TaskConfig(max_steps=7))
-    with pytest.raises(ValueError, match="observe_tilt"):  # the wire carries observation (8) only
-        RemotePegInHoleEnv(server.url, task=TaskConfig(observe_tilt=True))
     assert not server.has_learner  # a refused construction does not keep the robot's learner slot
+    env = RemotePegInHoleEnv(server.url, task=TaskConfig(observe_tilt=True))  # the learner's own input
+    assert env.observation_space.shape == (14,) and env.task.observe_tilt and not server.env.task.observe_tilt
+    assert env.reset(seed=0)[0].shape == (14,)
+    env.close()
+    assert wait_until(lambda: not server.has_learner, 2.0) is not None
     with pytest.raises(ValueError, match="continue"):
         RemotePegInHoleEnv(server.url, on_overload="continue")
     assert not server.has_learner
@@ -745,3 +827,24 @@ def test_vcskill_train_runs_end_to_end_through_the_bridge(tmp_path):
     assert len(remote) == 3 and (tmp_path / "remote" / "policy.zip").exists()
     keys = ("episode_return", "length", "success", "overloads")
     assert [[r[k] for k in keys] for r in remote] == [[r[k] for k in keys] for r in local]
+
+
+def test_vcskill_train_with_the_cell_preset_runs_through_the_bridge(tmp_path):
+    """`vcskill train --preset cell --robot` (issue 20: the skill for the user's cell): its tilt and position
+    inputs cross the bridge; the run equals an in-process one — log and actor weights. The simulated robot
+    tares its sensor as the preset's cell does (a real robot zeroes its own; ImpedanceBackend refuses the tare)."""
+    import csv
+    import zipfile
+
+    from vcskill.cli import main
+
+    args = ["train", "--method", "mge", "--preset", "cell", "--episodes", "2", "--seed", "4", "--no-tensorboard",
+            "--quiet"]
+    with SimServer(port=0, task=TaskConfig(tare_sensor=True)) as server:
+        assert main([*args, "--robot", server.url, "--out", str(tmp_path / "remote")]) == 0
+    assert main([*args, "--out", str(tmp_path / "local")]) == 0
+    remote, local = (list(csv.DictReader((tmp_path / run / "episodes.csv").open())) for run in ("remote", "local"))
+    keys = ("episode_return", "length", "success", "overloads", "action_source")
+    assert len(remote) == 2 and [[r[k] for k in keys] for r in remote] == [[r[k] for k in keys] for r in local]
+    weights = [zipfile.ZipFile(tmp_path / run / "policy.zip").read("policy.pth") for run in ("remote", "local")]
+    assert weights[0] == weights[1]

@@ -171,14 +171,63 @@ def test_the_impedance_backend_applies_lppr_on_overload(mode):
         env.close()
 
 
-@pytest.mark.parametrize("field, value", [("sensor_bias_N", 1.0), ("randomize", {"friction": (0.1, 0.4)}),
-                                          ("observe_position", True), ("tare_sensor", True)])
+@pytest.mark.parametrize("field, value", [("sensor_bias_N", 1.0), ("stiffness_error", 0.1), ("hole_axis_deg", 1.0),
+                                          ("randomize", {"friction": (0.1, 0.4)}), ("tare_sensor", True)])
 def test_a_real_robot_refuses_the_simulated_cell_and_its_sensor_tare(field, value):
     """A real robot's imperfections are real, and it zeroes its own sensor: the simulator's fields are
-    an error naming them, not a silently different task."""
+    an error naming them, not a silently different task — with the learner's inputs on too (the cell preset's)."""
     from vcskill.bridge.impedance import check_real_robot_task
-    from vcskill.task import ConfigError, TaskConfig
+    from vcskill.task import ConfigError
 
     check_real_robot_task(TaskConfig())
+    check_real_robot_task(TaskConfig(observe_tilt=True, observe_position=True))
     with pytest.raises(ConfigError, match=field):
         check_real_robot_task(TaskConfig(**{field: value}))
+    with pytest.raises(ConfigError, match=field):
+        ImpedanceBackend(SpringRobot(), TaskConfig(observe_tilt=True, observe_position=True, **{field: value}))
+
+
+@pytest.mark.parametrize("announced", [True, False], ids=["robot-announces", "learner-asks"])
+def test_a_real_robot_carries_the_learners_tilt_and_position(announced):
+    """The cell preset's inputs on a real robot: an ImpedanceBackend takes a task with observe_tilt and
+    observe_position (or the learner asks for them), sends (8) with info.pose and info.tip_position, and the
+    learner's entries 13, 14 are the pose's w / 15° and x / 10 mm (its pose is the tip's)."""
+    inputs = {"observe_tilt": True, "observe_position": True}
+    robot = SpringRobot(delay_s=0.0)
+    backend = ImpedanceBackend(robot, TaskConfig(**inputs) if announced else TaskConfig())
+    with BridgeServer(backend, port=0) as server:
+        env = RemotePegInHoleEnv(server.url, **({} if announced else {"task": TaskConfig(**inputs)}))
+        assert env.observation_space.shape == (15,) and env.task == TaskConfig(**inputs)
+        obs, info = env.reset(options={"angle_deg": 2.0})
+        seen = []
+        for _ in range(6):
+            if seen:
+                action = np.array([0.3e-3, -0.2e-3, -0.4e-3, 1000.0, 1000.0, 10.0])  # aside, down and turning
+                obs, _, terminated, truncated, info = env.step(env.encode_action(action))
+                assert not (terminated or truncated)
+            seen.append(obs)
+            np.testing.assert_array_equal(info["pose"], robot.pose)
+            np.testing.assert_array_equal(info["tip_position"], robot.pose[:2])
+            assert obs[13] == np.float32(robot.pose[2] / math.radians(15.0))
+            assert obs[14] == np.float32(robot.pose[0] / 10e-3)
+        assert len({float(o[13]) for o in seen}) >= 5 and len({float(o[14]) for o in seen}) >= 5  # they moved
+        env.close()
+
+
+def test_a_robot_that_does_not_report_the_tip_fails_the_position_input_clearly():
+    """A robot server whose info has no tip_position can still serve the tilt input (from info.pose), but a
+    learner with the position input gets a ProtocolError naming the missing entry, not a wrong observation."""
+    from vcskill.bridge.protocol import ProtocolError
+
+    class NoTip(ImpedanceBackend):
+        def _info(self, obs, state):
+            return {k: v for k, v in super()._info(obs, state).items() if k != "tip_position"}
+
+    with BridgeServer(NoTip(SpringRobot(delay_s=0.0)), port=0) as server:
+        env = RemotePegInHoleEnv(server.url, task=TaskConfig(observe_tilt=True))
+        assert env.reset(options={"angle_deg": 1.0})[0][13] == np.float32(math.radians(1.0) / math.radians(15.0))
+        env.close()
+        env = RemotePegInHoleEnv(server.url, task=TaskConfig(observe_position=True))
+        with pytest.raises(ProtocolError, match="tip_position"):
+            env.reset()
+        env.close()

@@ -359,7 +359,7 @@ def test_the_mirror_map_flips_the_position_and_the_symmetric_actor_is_equivarian
 
 # --- the real robot's side ---------------------------------------------------------------------
 @pytest.mark.parametrize("field, value", [("sensor_bias_N", 1.0), ("stiffness_error", 0.1), ("hole_axis_deg", 0.5),
-                                          ("randomize", {"friction": [0.1, 0.3]}), ("observe_position", True)])
+                                          ("randomize", {"friction": [0.1, 0.3]})])
 def test_a_real_robot_backend_refuses_the_simulated_cell(field, value):
     from vcskill.bridge.impedance import ImpedanceBackend
 
@@ -367,6 +367,7 @@ def test_a_real_robot_backend_refuses_the_simulated_cell(field, value):
         ImpedanceBackend(object(), TaskConfig(**{field: value}))
     assert err.value.field_name == field
     ImpedanceBackend(object(), TaskConfig(chamfer_mm=0.5))  # a real cell's geometry is fine
+    ImpedanceBackend(object(), TaskConfig(observe_tilt=True, observe_position=True))  # so are the learner's inputs
 
 
 # --- the robustness suite (vcskill.experiments.cells) ---------------------------------------------

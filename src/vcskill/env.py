@@ -24,7 +24,9 @@ Normalized (default): e by f^Lmt/k^Lmt, f and Δf by f^Lmt, Δx by Δx^Lmt, ξ a
 the learner only: the measured tilt w (``observe_tilt``) and the measured lateral tip position
 against the nominal hole axis (``observe_position``), in that order (``task.extra_obs_index``).
 Spatial: the same blocks over six DOFs, 25 numbers, and with ``observe_tilt`` the measured tilt about x
-and about z (two more; ``observe_position`` is planar only).
+and about z (two more; ``observe_position`` is planar only). The appended entries are computed from the
+step's ``info["pose"]`` and ``info["tip_position"]`` by :func:`learner_observation`, which the robot
+bridge's client runs on the reply's ``info`` (the wire carries the state only).
 
 ## Rewards
 Eq. (10) with (w_dis, w_f, w_stf) = (1, 1, 0.1) plus r_end of eq. (11); the terms are in
@@ -186,25 +188,10 @@ class PegInHoleEnv(gym.Env):
         e = self.robot.reference - pose
         return np.concatenate([e, wrench, wrench - self._prev_wrench, pose - self._prev_pose, [self._depth_fraction()]])
 
-    def _measured_tilt(self):
-        """The peg's tilt from forward kinematics [rad], one number per ``TaskConfig.tilt_dofs``: planar the
-        hinge angle w; spatial the tilt about x and about z, the horizontal rotation vector that turns the
-        vertical onto the peg's axis (``sim.robot3d.tilt_vector``: D4 maps it exactly)."""
-        if self.task.dofs == "planar":
-            return self.robot.pose[2]
-        from vcskill.sim.robot3d import tilt_vector
-
-        return tilt_vector(self.robot.pose[3:])
-
-    def _emit(self, obs_physical: np.ndarray) -> np.ndarray:
-        obs = normalize_obs(obs_physical, self.task) if self.normalized else obs_physical
-        if self.task.observe_tilt:  # the measured tilt, for the learner (TaskConfig.observe_tilt)
-            tilt = self._measured_tilt()
-            obs = np.append(obs, tilt / self.task.tilt_scale if self.normalized else tilt)
-        if self.task.observe_position:  # forward kinematics against the nominal hole axis x = 0
-            x = self.robot.tip_position[0]
-            obs = np.append(obs, x / self.task.position_scale if self.normalized else x)
-        return obs.astype(self.dtype)
+    def _emit(self, obs_physical: np.ndarray, info: dict) -> np.ndarray:
+        """What the learner sees: the state (8), normalized or not, with the inputs it appends
+        (:func:`learner_observation`, which the robot bridge's client runs on the reply's ``info``)."""
+        return learner_observation(obs_physical, info, self.task, self.normalized).astype(self.dtype)
 
     # --- reset ------------------------------------------------------------------
     def _fresh_start(self, options: dict) -> dict:
@@ -378,7 +365,7 @@ class PegInHoleEnv(gym.Env):
         info = self._info(obs, wrench, peak=np.abs(wrench), clipped=False) | start_info
         info["cell"] = {k: list(v) if isinstance(v, list) else v for k, v in self._cell_info.items()}
         self._last_info = info
-        return self._emit(obs), info
+        return self._emit(obs, info), info
 
     # --- step -------------------------------------------------------------------
     def step(self, action):
@@ -435,7 +422,7 @@ class PegInHoleEnv(gym.Env):
             residual=result.residual, penetration_um=result.penetration * 1e6, retried=result.retried,
         )
         self._last_info = info
-        return self._emit(obs), reward, terminated, truncated, info
+        return self._emit(obs, info), reward, terminated, truncated, info
 
     def _sim_error(self, result) -> str | None:
         """Why a settled step cannot be trusted, or None."""
@@ -455,6 +442,7 @@ class PegInHoleEnv(gym.Env):
             "clipped": clipped,
             "depth_mm": float(obs[self.task.xi_index] * self.task.hole_depth_mm),
             "pose": self.robot.pose,
+            "tip_position": self.robot.tip_position,
             "reference": self.robot.reference.copy(),
             "stiffness": self.robot.stiffness.copy(),
             "wrench": np.asarray(wrench, dtype=float).copy(),
@@ -517,6 +505,35 @@ def make_spaces(task: TaskConfig, normalized: bool, dtype) -> tuple[spaces.Box, 
     else:
         action_space = spaces.Box(task.action_low.astype(dtype), task.action_high.astype(dtype), dtype=dtype)
     return action_space, spaces.Box(-np.inf, np.inf, shape=(task.obs_dim,), dtype=dtype)
+
+
+def measured_tilt(task: TaskConfig, pose):
+    """The peg's tilt from forward kinematics of ``pose`` [rad], one number per ``TaskConfig.tilt_dofs``:
+    planar the hinge angle w; spatial the tilt about x and about z, the horizontal rotation vector that
+    turns the vertical onto the peg's axis (``sim.robot3d.tilt_vector``: D4 maps it exactly)."""
+    if task.dofs == "planar":
+        return pose[2]
+    from vcskill.sim.robot3d import tilt_vector
+
+    return tilt_vector(pose[3:])
+
+
+def learner_observation(obs_physical: np.ndarray, info: dict, task: TaskConfig, normalized: bool) -> np.ndarray:
+    """The learner's observation (float64): the state (8) ``obs_physical``, normalized when ``normalized``,
+    then the inputs ``task.extra_obs`` appends, read off the step's ``info`` — the measured tilt
+    (``observe_tilt``) from ``info["pose"]`` (:func:`measured_tilt`) and the measured lateral tip position
+    against the nominal hole axis x = 0 (``observe_position``) from ``info["tip_position"]``, normalized by
+    ``task.tilt_scale`` and ``task.position_scale``. The one computation of both the local env and the robot
+    bridge's client, which gets ``info`` over the wire (docs/protocol.md, "Learner inputs beyond (8)");
+    a key the task does not need is not read."""
+    obs = normalize_obs(obs_physical, task) if normalized else obs_physical
+    if task.observe_tilt:
+        tilt = measured_tilt(task, info["pose"])
+        obs = np.append(obs, tilt / task.tilt_scale if normalized else tilt)
+    if task.observe_position:
+        x = info["tip_position"][0]
+        obs = np.append(obs, x / task.position_scale if normalized else x)
+    return obs
 
 
 def decode_action(action, task: TaskConfig, normalized: bool, action_space: spaces.Box) -> tuple[np.ndarray, bool]:

@@ -16,6 +16,11 @@ the next ``reset``. At every reconnect the robot's announced task, limits and ``
 compared with the ones this env was built with: a robot that changed raises
 :class:`~vcskill.bridge.protocol.RobotChangedError` naming each difference (unless
 ``accept_changed_robot``).
+
+The learner's inputs beyond observation (8) — the measured tilt (``TaskConfig.observe_tilt``) and lateral
+tip position (``observe_position``) — are the learner's choice, taken from the ``task`` passed (else as the
+robot announces them); the wire carries (8), and this class appends them from the reply's ``info.pose`` and
+``info.tip_position`` with the local env's own function (:func:`vcskill.env.learner_observation`).
 """
 
 from __future__ import annotations
@@ -52,8 +57,13 @@ from vcskill.bridge.protocol import (
     parse_robot_url,
     remote_error,
 )
-from vcskill.env import ON_OVERLOAD_MODES, decode_action, make_spaces
-from vcskill.task import TaskConfig, normalize_action, normalize_obs
+from vcskill.env import ON_OVERLOAD_MODES, decode_action, learner_observation, make_spaces
+from vcskill.task import TaskConfig, normalize_action
+
+LEARNER_INPUTS = ("observe_tilt", "observe_position")
+"""TaskConfig fields that are the learner's, not the robot's: which inputs it appends to observation (8)."""
+_INPUT_KEYS = {"observe_tilt": "pose", "observe_position": "tip_position"}
+"""The reply's ``info`` entry each learner input is computed from."""
 
 _NOT_RETRIED = ("unauthorized", "version_mismatch")
 
@@ -67,8 +77,9 @@ class RemotePegInHoleEnv(gym.Env):
     holds it, e.g. a frozen one until the server's slot grace frees it) [s; 0: no retry],
     ``normalized`` as for the local env. ``task`` and ``on_overload`` are optional expectations:
     when given they must match what the robot announces (the robot decides them), else
-    ``ValueError``. ``accept_changed_robot``: adopt a robot that announces another task, limits
-    or mode at a reconnect instead of raising :class:`RobotChangedError`.
+    ``ValueError`` — except the learner's own inputs (:data:`LEARNER_INPUTS`), which ``task`` sets
+    whatever the robot announces. ``accept_changed_robot``: adopt a robot that announces another task,
+    limits or mode at a reconnect instead of raising :class:`RobotChangedError`.
     """
 
     metadata = {"render_modes": [], "render_fps": 2}
@@ -110,6 +121,8 @@ class RemotePegInHoleEnv(gym.Env):
         self._lost_mid_episode = False
         self._lost_because = ""
         self.task: TaskConfig | None = None  # set from the first hello, compared at every later one
+        self._inputs = None if task is None else {name: getattr(task, name) for name in LEARNER_INPUTS}
+        """The learner's inputs (``task``'s LEARNER_INPUTS) over the robot's announcement; None: the robot's."""
         self.on_overload: str | None = None
         self.hello: dict = {}
         """The robot's hello reply (limits, watchdog timeout, on_overload, task ...)."""
@@ -131,10 +144,6 @@ class RemotePegInHoleEnv(gym.Env):
             differences = robot_differences(task, self.on_overload, self.task, self.on_overload, LIMIT_FIELDS)
             if differences:
                 raise ValueError(f"the robot at {self.url} differs from the task you passed: {'; '.join(differences)}")
-        for flag, what in (("observe_tilt", "tilt"), ("observe_position", "position")):
-            if getattr(self.task, flag) or (task is not None and getattr(task, flag)):
-                raise ValueError(f"TaskConfig.{flag}: the bridge carries observation (8) only (protocol "
-                                 f"version 1); train on the robot without the {what} input")
         if on_overload is not None and on_overload != self.on_overload:
             raise ValueError(f"the robot at {self.url} runs on_overload={self.on_overload!r}, you asked for "
                              f"{on_overload!r}; start the robot side with that mode")
@@ -158,8 +167,16 @@ class RemotePegInHoleEnv(gym.Env):
         """Validate and clip an action of this env's space; return (physical action (6,), clipped?)."""
         return decode_action(action, self.task, self.normalized, self.action_space)
 
-    def _emit(self, obs_physical: np.ndarray) -> np.ndarray:
-        return (normalize_obs(obs_physical, self.task) if self.normalized else obs_physical).astype(self.dtype)
+    def _emit(self, obs_physical: np.ndarray, info: dict) -> np.ndarray:
+        """The local env's observation: the state (8) and the learner's inputs from ``info``."""
+        for flag, key in _INPUT_KEYS.items():
+            if getattr(self.task, flag):
+                value = info.get(key)
+                size = self.task.n_dof if key == "pose" else (2 if self.task.dofs == "planar" else 3)
+                if not (isinstance(value, np.ndarray) and value.shape == (size,) and np.all(np.isfinite(value))):
+                    raise self._bad_reply(f"TaskConfig.{flag} needs 'info.{key}', {size} finite numbers "
+                                          f"(docs/protocol.md, \"Learner inputs beyond (8)\"); got {value!r}")
+        return learner_observation(obs_physical, info, self.task, self.normalized).astype(self.dtype)
 
     # --- gymnasium ----------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -174,7 +191,7 @@ class RemotePegInHoleEnv(gym.Env):
         obs_physical = _vector(reply, "obs", self.task.state_dim)
         self._in_episode = True
         info = info_from_wire(reply.get("info", {}))
-        return self._emit(obs_physical), info
+        return self._emit(obs_physical, info), info
 
     def step(self, action):
         physical, clipped = self.decode_action(action)
@@ -195,7 +212,7 @@ class RemotePegInHoleEnv(gym.Env):
         info["clipped"] = bool(clipped or info["clipped"])
         if terminated or truncated:
             self._in_episode = False
-        return self._emit(obs_physical), float(reward), terminated, truncated, info
+        return self._emit(obs_physical, info), float(reward), terminated, truncated, info
 
     def close(self):
         if self._sock is not None:
@@ -274,6 +291,12 @@ class RemotePegInHoleEnv(gym.Env):
         """Take the robot's announcement: the first one builds the task and the spaces; a later
         one must announce the same robot (or ``accept_changed_robot``)."""
         task, mode = task_from_hello(hello), str(hello.get("on_overload", "recover"))
+        if self._inputs is not None:
+            try:
+                task = task.replace(**self._inputs)
+            except ValueError as exc:  # e.g. the position input (planar only) on a robot of six DOFs
+                self.close()
+                raise ValueError(f"the robot at {self.url} cannot give the inputs you asked for: {exc}") from None
         if self.task is not None:
             differences = robot_differences(self.task, self.on_overload, task, mode)
             if differences and not self.accept_changed_robot:

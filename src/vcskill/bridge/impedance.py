@@ -11,7 +11,10 @@ The robot's pose is the compliance centre, the peg tip (§2), in the task frame 
 the nominal centre of the hole's mouth; the robot cannot move the hole, so the reset option
 ``offset_mm`` is validated and ignored. Likewise a real cell has its own sensor bias, stiffness
 error and hole misalignment: the TaskConfig fields that simulate them (:data:`SIMULATED_CELL_FIELDS`)
-must be off, and the observation is (8) only (no ``observe_tilt`` or ``observe_position``).
+must be off, and so must the simulator's sensor tare (a real robot zeroes its own sensor). The learner's
+inputs beyond (8) (``observe_tilt``, ``observe_position``) are the learner's: the observation sent is (8),
+and ``info`` carries the ``pose`` and the ``tip_position`` (the pose's position: the pose is the tip's)
+the learner computes them from (docs/protocol.md, "Learner inputs beyond (8)").
 
 Six DOFs (``TaskConfig.dofs = "spatial"``, issue 21): the same over (x, y, z, r_x, r_y, r_z) — y vertical,
 the rotation the intrinsic X-Y-Z hinge angles of docs/task.md, "3D" — with the spatial starts (a tilt in a
@@ -52,9 +55,6 @@ def check_real_robot_task(task: TaskConfig) -> None:
         if getattr(task, name):
             raise ConfigError(name, "simulates an imperfect cell; a real robot has its own — set it to "
                               "0 (or empty) for an ImpedanceBackend")
-    for name in ("observe_tilt", "observe_position"):
-        if getattr(task, name):
-            raise ConfigError(name, "the robot bridge carries observation (8) only (protocol version 1)")
     if task.tare_sensor:
         raise ConfigError("tare_sensor", "the simulator's tare; a real robot zeroes its force/torque sensor itself "
                           "(its driver's bias command, in free space before each episode): set it false")
@@ -197,6 +197,11 @@ class ImpedanceBackend:
         float planar, (x, z) spatial [m]."""
         return (pose[0] if self.task.dofs == "planar" else pose[[0, 2]]), pose[1]
 
+    def _tip_position(self, pose: np.ndarray) -> np.ndarray:
+        """The tip's position in the task frame [m] (info ``tip_position``): the pose's position, (x, y)
+        planar, (x, y, z) spatial — the point :meth:`_tip` measures ξ and the workspace at."""
+        return np.array(pose[: 2 if self.task.dofs == "planar" else 3], dtype=float)
+
     def _out_of_workspace(self, pose: np.ndarray) -> bool:
         lateral, height = self._tip(pose)
         return out_of_workspace(self.task, lateral, height, pose)
@@ -205,7 +210,8 @@ class ImpedanceBackend:
         depth_mm = float(obs[self.task.xi_index] * self.task.hole_depth_mm)
         return {"success": False, "overload": False, "out_of_workspace": False, "lppr_active": False,
                 "clipped": False, "sim_error": None, "depth_mm": depth_mm,
-                "pose": state.pose, "reference": state.reference, "stiffness": state.stiffness,
+                "pose": state.pose, "tip_position": self._tip_position(state.pose),
+                "reference": state.reference, "stiffness": state.stiffness,
                 "wrench": state.wrench, "reward_terms": {}}
 
     # --- the rest of RobotBackend --------------------------------------------------------------

@@ -346,8 +346,9 @@ def _to_float(value) -> float:
 
 
 # --- info on the wire ---------------------------------------------------------------------------
-ARRAY_INFO_KEYS = ("pose", "reference", "stiffness", "wrench", "peak_wrench")
-"""Info entries that are per-DOF float arrays in SI units, in the task's DOF order ((x, y, w) planar)."""
+ARRAY_INFO_KEYS = ("pose", "tip_position", "reference", "stiffness", "wrench", "peak_wrench")
+"""Info entries that are float arrays in SI units: per DOF in the task's DOF order ((x, y, w) planar), and
+``tip_position`` the peg tip's (x, y) planar, (x, y, z) spatial."""
 REQUIRED_INFO_KEYS = ("success", "overload", "lppr_active", "clipped")
 
 

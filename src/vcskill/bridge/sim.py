@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from gymnasium import spaces
 
 from vcskill import __version__
 from vcskill.bridge.backend import RobotState
@@ -13,12 +14,22 @@ from vcskill.task import TaskConfig
 
 class RobotSideEnv(PegInHoleEnv):
     """The simulator as the robot side sees it: physical SI units, float64 observations,
-    exact (float64) action bounds — so nothing is rounded before it reaches the wire."""
+    exact (float64) action bounds — so nothing is rounded before it reaches the wire. Its observation is
+    the state (8) whatever the task's learner inputs (``observe_tilt``, ``observe_position``): the wire
+    carries (8), and the learner appends its inputs from the reply's ``info`` (docs/protocol.md, "Learner
+    inputs beyond (8)")."""
 
     def __init__(self, task: TaskConfig | None = None, **kwargs):
         kwargs["normalized"] = False
         kwargs["dtype"] = np.float64
         super().__init__(task, **kwargs)
+
+    def _make_spaces(self) -> None:
+        super()._make_spaces()
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(self.task.state_dim,), dtype=self.dtype)
+
+    def _emit(self, obs_physical: np.ndarray, info: dict) -> np.ndarray:
+        return obs_physical.astype(self.dtype)
 
 
 class SimBackend:
