@@ -172,9 +172,11 @@ def test_the_impedance_backend_applies_lppr_on_overload(mode):
 
 
 @pytest.mark.parametrize("field, value", [("sensor_bias_N", 1.0), ("stiffness_error", 0.1), ("hole_axis_deg", 1.0),
-                                          ("randomize", {"friction": (0.1, 0.4)}), ("tare_sensor", True)])
+                                          ("randomize", {"friction": (0.1, 0.4)}), ("tare_sensor", True),
+                                          ("compliance_center_mm", 20.0)])
 def test_a_real_robot_refuses_the_simulated_cell_and_its_sensor_tare(field, value):
-    """A real robot's imperfections are real, and it zeroes its own sensor: the simulator's fields are
+    """A real robot's imperfections are real, it zeroes its own sensor, and its pose is the tip's (a
+    compliance centre above the tip would misplace ξ and the workspace): the simulator's fields are
     an error naming them, not a silently different task — with the learner's inputs on too (the cell preset's)."""
     from vcskill.bridge.impedance import check_real_robot_task
     from vcskill.task import ConfigError

@@ -55,6 +55,9 @@ def check_real_robot_task(task: TaskConfig) -> None:
         if getattr(task, name):
             raise ConfigError(name, "simulates an imperfect cell; a real robot has its own — set it to "
                               "0 (or empty) for an ImpedanceBackend")
+    if task.compliance_center_mm:
+        raise ConfigError("compliance_center_mm", "an ImpedanceBackend's pose is the peg tip's (its compliance "
+                          "centre): set the robot's compliance centre at the tip and this field to 0")
     if task.tare_sensor:
         raise ConfigError("tare_sensor", "the simulator's tare; a real robot zeroes its force/torque sensor itself "
                           "(its driver's bias command, in free space before each episode): set it false")
