@@ -154,6 +154,17 @@ def test_a_policy_saved_with_the_flat_config_loads_as_the_same_recipe():
         {"run": {"eval_every": 0, "freeze_actor": False, "keep_best_policy": False, "plateau_patience": 0}})
 
 
+def test_a_config_saved_before_the_plateau_freeze_loads_with_it_off():
+    """Runs and policies saved before run.plateau_patience existed ran without it; today's saved configs
+    (complete) load unchanged."""
+    from vcskill.agents.config import upgrade_saved
+
+    old = TrainConfig().to_dict()
+    del old["run"]["plateau_patience"]
+    assert TrainConfig.from_dict(upgrade_saved(old)).run.plateau_patience == 0
+    assert TrainConfig.from_dict(upgrade_saved(TrainConfig().to_dict())) == TrainConfig()
+
+
 def test_the_config_has_at_most_34_fields_in_groups_that_reload():
     import dataclasses
 

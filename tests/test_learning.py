@@ -173,6 +173,7 @@ def test_the_freeze_sets_the_actor_rate_to_zero_once_every_start_inserts(tmp_pat
     trainer.model.train(gradient_steps=1, batch_size=4)
     expected_actor = 0.0 if cut_at <= 4 else 3e-4
     assert trainer.model.actor.optimizer.param_groups[0]["lr"] == expected_actor
+    assert trainer.model.critic.optimizer.param_groups[0]["lr"] == 1e-4
 
 
 def test_a_frozen_actor_is_not_rolled_out_again_and_its_evaluation_is_the_same(tmp_path, monkeypatch):
@@ -199,7 +200,6 @@ def test_a_frozen_actor_is_not_rolled_out_again_and_its_evaluation_is_the_same(t
     outcomes, _, _ = real(trainer.deterministic_policy)
     assert trainer.records[-1].eval_return == float(np.mean([o.episode_return for o in outcomes]))
     assert trainer.records[-1].eval_return == trainer.records[-2].eval_return
-    assert trainer.model.critic.optimizer.param_groups[0]["lr"] == 1e-4
 
 
 def test_no_evaluations_with_the_freeze_or_best_policy_is_a_clear_error():

@@ -99,6 +99,8 @@ def test_a_run_trained_with_another_recipe_is_trained_again(tmp_path):
     config = tmp_path / "ddpg" / "seed-0" / "run" / "config.toml"
     today = config.read_text()
     assert cached(job, tmp_path) is not None
+    config.write_text(today.replace("plateau_patience = 0", "plateau_patience = 5"))
+    assert cached(job, tmp_path) is not None  # without evaluations no freeze acts: the same run
     config.write_text(today.replace("actor_noise_scale = 0.5", "actor_noise_scale = 0.7"))
     assert cached(job, tmp_path) is None
     run_sweep([job], tmp_path, workers=1, show_progress=False)

@@ -510,6 +510,18 @@ def upgrade_flat(values: dict) -> dict:
     return nested
 
 
+def upgrade_saved(values: dict) -> dict:
+    """A config a run or policy saved (complete, as ``to_dict``) in today's form: the flat form of
+    before issue 19 upgraded (:func:`upgrade_flat`); a nested one saved before the plateau freeze
+    existed (no ``run.plateau_patience``, before commit 5f917a8) gets it off, as it ran."""
+    if any(key in FLAT_KEYS for key in values):
+        return upgrade_flat(values)
+    run = values.get("run")
+    if isinstance(run, dict) and "plateau_patience" not in run:
+        values = {**values, "run": {**run, "plateau_patience": 0}}
+    return values
+
+
 def _refuse_flat_keys(values: dict) -> None:
     old = [key for key in values if key in FLAT_KEYS]
     if old:

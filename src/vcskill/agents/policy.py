@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vcskill.agents.config import FLAT_KEYS, TrainConfig, upgrade_flat
+from vcskill.agents.config import TrainConfig, upgrade_saved
 
 POLICY_FILE = "policy.zip"
 
@@ -55,6 +55,6 @@ def load_policy(path: str | Path) -> TrainedPolicy:
     if not data or "vcskill_config" not in data:
         raise ValueError(f"{zip_path} was not saved by vcskill train (no vcskill_config in it)")
     saved = data["vcskill_config"]
-    config = TrainConfig.from_dict(upgrade_flat(saved) if any(key in FLAT_KEYS for key in saved) else saved)
+    config = TrainConfig.from_dict(upgrade_saved(saved))
     model = load_algorithm(zip_path, config.algorithm)
     return TrainedPolicy(model=model, config=config, path=zip_path)

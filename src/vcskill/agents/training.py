@@ -45,7 +45,7 @@ from vcskill.agents import checkpoint as ckpt
 from vcskill.agents.algorithms import load_algorithm, make_algorithm, policy_actions
 from vcskill.agents.callbacks import ActorFreeze, BestPolicy, EpisodeCallback, PeriodicEvaluation
 from vcskill.agents.cloning import DemoBuffer
-from vcskill.agents.config import FLAT_KEYS, TrainConfig
+from vcskill.agents.config import FLAT_KEYS, ConfigError, TrainConfig, upgrade_saved
 from vcskill.agents.exploration import ActorExploration, ExplorationMechanism
 from vcskill.agents.imr import ImaginationExploration, ImaginationRollouts
 from vcskill.agents.mge import ModelGuidedExploration, make_guide
@@ -479,11 +479,14 @@ def read_run_config(run_dir: str | Path) -> TrainConfig:
         raise RunDirError(f"{run_dir} is not a vcskill training run (it needs {ckpt.CONFIG_FILE} and a "
                           f"complete checkpoint under {ckpt.CHECKPOINTS}/)")
     path = run_dir / ckpt.CONFIG_FILE
-    text = path.read_text()
-    if any(key in FLAT_KEYS for key in tomllib.loads(text)):
+    try:
+        document = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError("config", f"{path} is not valid TOML: {exc}") from None
+    if any(key in FLAT_KEYS for key in document):
         raise RunDirError(f"{run_dir} was written by a vcskill before the grouped config (issue 19): its "
                           "checkpoints cannot be resumed; its policy.zip still loads (vcskill evaluate)")
-    return TrainConfig.from_toml(text, source=str(path))
+    return TrainConfig.from_dict(upgrade_saved(document))
 
 
 def resume(run_dir: str | Path, *, episodes: int | None = None, progress: bool = False, callback=None,

@@ -164,13 +164,24 @@ def training_job(params: dict, out_dir: Path) -> dict:
 
 def _trained_with_todays_recipe(params: dict, out_dir: Path) -> bool:
     """The sweep's cache check for :func:`training_job`: the cached run was trained with the recipe
-    :func:`job_config` gives for ``params`` now, so a changed default (or preset) trains it again."""
+    :func:`job_config` gives for ``params`` now, so a changed default (or preset) trains it again. A
+    field added since a run was saved reads as its default, which was the behaviour before it existed
+    — except where a default changed later (``config.upgrade_saved``: the plateau freeze)."""
     from vcskill.agents.training import read_run_config
 
     try:
-        return read_run_config(Path(out_dir) / "run") == job_config(params)
-    except (FileNotFoundError, ValueError, KeyError):
+        saved = read_run_config(Path(out_dir) / "run")
+    except (OSError, ValueError, KeyError):
         return False
+    return _as_it_acts(saved) == _as_it_acts(job_config(params))
+
+
+def _as_it_acts(config):
+    """``config`` with a plateau freeze that cannot act (no actor freeze or no best policy) off."""
+    run = config.run
+    if run.plateau_patience and not (run.freeze_actor and run.keep_best_policy):
+        return config.updated({"run": {"plateau_patience": 0}})
+    return config
 
 
 training_job.is_current = _trained_with_todays_recipe
