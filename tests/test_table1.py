@@ -46,3 +46,16 @@ def test_a_task_the_paper_has_no_table_of_gets_no_paper_numbers():
     assert "0.1513" in markdown_table(summarize(errors, names), "planar")
     spatial = summarize(errors, names, {})
     assert all(r["paper_mean_error"] is None for r in spatial) and "0.1513" not in markdown_table(spatial, "3D")
+
+
+def test_table2_puts_the_papers_planar_rows_only_beside_a_planar_task(tmp_path):
+    """The paper's Table II is planar: a 3D table has our rows only."""
+    from vcskill.experiments import analysis
+
+    runs = {"mge": [{"table2": [{"angle_deg": a, "offset_mm": 0.1 * a, "success": abs(a) < 3}
+                               for a in (0.0, 1.0, -1.0, 3.0, -3.0)]}]}
+    planar = analysis.table2(runs, tmp_path, paper=True)
+    spatial = analysis.table2(runs, tmp_path, paper=False)
+    assert any(r["kind"] == "paper" for r in planar["rows"]) and "(paper)" in planar["markdown"]
+    assert [r["kind"] for r in spatial["rows"]] == ["learned"] and "(paper)" not in spatial["markdown"]
+    assert spatial["rows"][0]["1°"] == 1.0 and spatial["rows"][0]["3°"] == 0.0

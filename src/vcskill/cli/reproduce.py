@@ -248,7 +248,7 @@ def _learning(args, methods: list[str], angles: list[float]) -> dict:
         analysis.fig4(runs, args.out, eval_every=args.eval_every)
         print(f"wrote {args.out}/fig4.{{png,md}}, fig4_summary.csv, fig4_curves.csv")
     if args.target in ("table2", "all"):
-        analysis.table2(runs, args.out, baselines)
+        analysis.table2(runs, args.out, baselines, paper=task.dofs == "planar")
         print(f"wrote {args.out}/table2.{{png,md,csv}}")
     if args.target in ("fig5", "all"):
         force_limit = np.asarray(task.force_limit)

@@ -194,8 +194,10 @@ def _fig4_table(summary_rows: list[dict]) -> str:
 
 
 # --- Table II ---------------------------------------------------------------------------------
-def table2(runs: dict[str, list[dict]], out: Path, baselines: dict[str, list[dict]] | None = None) -> dict:
-    """Success rate per method and |e_w|, ours beside the paper's; a heat map."""
+def table2(runs: dict[str, list[dict]], out: Path, baselines: dict[str, list[dict]] | None = None,
+           paper: bool = True) -> dict:
+    """Success rate per method and |e_w|, ours beside the paper's (``paper``: its Table II is planar,
+    so not beside a 3D task's); a heat map."""
     plt = _pyplot()
     rows = []
     for method, results in runs.items():
@@ -203,7 +205,7 @@ def table2(runs: dict[str, list[dict]], out: Path, baselines: dict[str, list[dic
         rows.append({"method": _label(method), "kind": "learned", **_rates(trials)})
     for name, trials in (baselines or {}).items():
         rows.append({"method": name, "kind": "non-learned", **_rates(trials)})
-    for name, values in PAPER_TABLE2.items():
+    for name, values in (PAPER_TABLE2 if paper else {}).items():
         rows.append({"method": f"{name} (paper)", "kind": "paper",
                      **{f"{a}°": v for a, v in zip(ANGLES_DEG, values, strict=True)}})
     _write_csv(out / "table2.csv", rows)
