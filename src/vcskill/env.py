@@ -518,6 +518,11 @@ def measured_tilt(task: TaskConfig, pose):
     return tilt_vector(pose[3:])
 
 
+LEARNER_INPUT_SOURCES = {"observe_tilt": "pose", "observe_position": "tip_position"}
+"""The ``info`` entry each of the learner's inputs beyond (8) is computed from (:func:`learner_observation`):
+the pose (per DOF) and the tip's position (its translational DOFs)."""
+
+
 def learner_observation(obs_physical: np.ndarray, info: dict, task: TaskConfig, normalized: bool) -> np.ndarray:
     """The learner's observation (float64): the state (8) ``obs_physical``, normalized when ``normalized``,
     then the inputs ``task.extra_obs`` appends, read off the step's ``info`` — the measured tilt
@@ -528,10 +533,10 @@ def learner_observation(obs_physical: np.ndarray, info: dict, task: TaskConfig, 
     a key the task does not need is not read."""
     obs = normalize_obs(obs_physical, task) if normalized else obs_physical
     if task.observe_tilt:
-        tilt = measured_tilt(task, info["pose"])
+        tilt = measured_tilt(task, info[LEARNER_INPUT_SOURCES["observe_tilt"]])
         obs = np.append(obs, tilt / task.tilt_scale if normalized else tilt)
     if task.observe_position:
-        x = info["tip_position"][0]
+        x = info[LEARNER_INPUT_SOURCES["observe_position"]][0]
         obs = np.append(obs, x / task.position_scale if normalized else x)
     return obs
 

@@ -57,13 +57,11 @@ from vcskill.bridge.protocol import (
     parse_robot_url,
     remote_error,
 )
-from vcskill.env import ON_OVERLOAD_MODES, decode_action, learner_observation, make_spaces
+from vcskill.env import LEARNER_INPUT_SOURCES, ON_OVERLOAD_MODES, decode_action, learner_observation, make_spaces
 from vcskill.task import TaskConfig, normalize_action
 
-LEARNER_INPUTS = ("observe_tilt", "observe_position")
+LEARNER_INPUTS = tuple(LEARNER_INPUT_SOURCES)
 """TaskConfig fields that are the learner's, not the robot's: which inputs it appends to observation (8)."""
-_INPUT_KEYS = {"observe_tilt": "pose", "observe_position": "tip_position"}
-"""The reply's ``info`` entry each learner input is computed from."""
 
 _NOT_RETRIED = ("unauthorized", "version_mismatch")
 
@@ -169,10 +167,10 @@ class RemotePegInHoleEnv(gym.Env):
 
     def _emit(self, obs_physical: np.ndarray, info: dict) -> np.ndarray:
         """The local env's observation: the state (8) and the learner's inputs from ``info``."""
-        for flag, key in _INPUT_KEYS.items():
+        for flag, key in LEARNER_INPUT_SOURCES.items():
             if getattr(self.task, flag):
                 value = info.get(key)
-                size = self.task.n_dof if key == "pose" else (2 if self.task.dofs == "planar" else 3)
+                size = self.task.n_dof - (0 if key == "pose" else len(self.task.rotational))
                 if not (isinstance(value, np.ndarray) and value.shape == (size,) and np.all(np.isfinite(value))):
                     raise self._bad_reply(f"TaskConfig.{flag} needs 'info.{key}', {size} finite numbers "
                                           f"(docs/protocol.md, \"Learner inputs beyond (8)\"); got {value!r}")

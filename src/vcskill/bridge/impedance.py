@@ -203,7 +203,7 @@ class ImpedanceBackend:
     def _tip_position(self, pose: np.ndarray) -> np.ndarray:
         """The tip's position in the task frame [m] (info ``tip_position``): the pose's position, (x, y)
         planar, (x, y, z) spatial — the point :meth:`_tip` measures ξ and the workspace at."""
-        return np.array(pose[: 2 if self.task.dofs == "planar" else 3], dtype=float)
+        return np.delete(np.asarray(pose, dtype=float), self.task.rotational)
 
     def _out_of_workspace(self, pose: np.ndarray) -> bool:
         lateral, height = self._tip(pose)
