@@ -609,3 +609,20 @@ def test_periodic_evaluation_is_logged_and_does_not_change_training(tmp_path, mo
     for a, b in zip(plain.records, evaluated.records, strict=True):
         assert (a.episode_return, a.length, a.success) == (b.episode_return, b.length, b.success)
     assert math.isfinite(evaluated.records[1].eval_return)
+
+
+def test_a_step_the_stall_escape_acted_in_is_not_stored_for_the_learner(tmp_path):
+    """The escape's push is not the learner's action (as LPPR's u = [a, ε] is not, eq. 20): no R_DDPG."""
+    config = tiny("ddpg", episodes=1, task=TaskConfig(max_steps=6))
+    trainer = without_checkpoints(Trainer.fresh(config, tmp_path))
+    step, flagged = trainer.env.step, []
+
+    def escaping_every_other_step(action):
+        obs, reward, terminated, truncated, info = step(action)
+        flagged.append(len(flagged) % 2 == 1)
+        return obs, reward, terminated, truncated, {**info, "stall_escape": flagged[-1]}
+
+    trainer.env.step = escaping_every_other_step
+    record = trainer.run_episode()
+    assert record.skipped == sum(flagged) >= 1
+    assert record.stored == len(flagged) - sum(flagged) == trainer.model.replay_buffer.pos

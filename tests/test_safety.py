@@ -1,12 +1,14 @@
-"""LPPR (eq. 5-7) as property tests, and in the env."""
+"""LPPR (eq. 5-7) as property tests, and in the env; the stall escape in the env."""
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from tests.conftest import physical_step
 
+from vcskill.env import PegInHoleEnv
 from vcskill.safety import apply_reduction, lppr, max_potential_energy, reduction_factor
-from vcskill.task import TaskConfig
+from vcskill.task import TaskConfig, normalize_action
 
 TASK = TaskConfig()
 vec3 = st.lists(st.floats(-1e3, 1e3, allow_nan=False), min_size=3, max_size=3).map(np.array)
@@ -87,3 +89,74 @@ def test_restart_mode_ends_the_overloaded_episode_and_starts_fresh_without_lppr(
     _, info = env.reset()
     assert info["start"] == "fresh" and "lppr_event" not in info
     np.testing.assert_allclose(info["wrench"], 0.0, atol=1e-12)
+
+
+# --- the stall escape (TaskConfig.stall_escape_after) ---------------------------------------------
+class _PushThenStop:
+    """Pushes at the step limit with a soft k_w until the tip is 3 mm in, then commands nothing: the
+    deterministic stall of a learned policy in a misaligned hole (docs/search.md)."""
+
+    def __init__(self, task):
+        self.task = task
+
+    def reset(self):
+        pass
+
+    def act(self, obs, info):
+        deep = info.get("depth_mm", 0.0) > 3.0
+        delta = [0.0, 0.0 if deep else -1e-3, 0.0]
+        return normalize_action(np.array([*delta, 1000.0, 2000.0, 5.0]), self.task)
+
+
+def _stalling_episode(after: int):
+    from vcskill.rollout import Start, rollout
+
+    task = TaskConfig(stall_escape_after=after, max_steps=40)
+    env = PegInHoleEnv(task)
+    steps = []
+    out = rollout(env, _PushThenStop(task), Start(0.0, 0.0), seed=0, on_step=steps.append)
+    return task, out, steps
+
+
+def test_without_the_escape_a_policy_that_stops_pushing_inside_the_hole_times_out():
+    _, out, steps = _stalling_episode(after=0)
+    assert out.ending.value == "time out" and 3.0 < out.depth_mm < 5.0
+    assert not any(s.info["stall_escape"] for s in steps)
+
+
+def test_the_stall_escape_pushes_after_the_stalled_steps_at_the_step_limit_with_its_stiffness():
+    from vcskill.safety import ESCAPE_STEPS, ESCAPE_STIFFNESS, STALL_SINK_MM
+
+    task, out, steps = _stalling_episode(after=3)
+    escaped = [s.t for s in steps if s.info["stall_escape"]]
+    assert escaped, "the escape never acted"
+    first = escaped[0]
+    # the three steps before it are stalled ones: inside, the pose sinking less than STALL_SINK_MM
+    for s in steps[first - 3:first]:
+        sank_mm = -s.next_obs[task.dy_index] * task.obs_scale[task.dy_index] * 1e3
+        assert s.info["depth_mm"] > 1.0 and sank_mm < STALL_SINK_MM
+    assert escaped[:ESCAPE_STEPS] == list(range(first, first + ESCAPE_STEPS))
+    for s in steps[first:first + ESCAPE_STEPS]:  # the executed command is the push, not the policy's nothing
+        before = steps[s.t - 1].info["reference"]
+        assert s.info["reference"][1] == pytest.approx(before[1] - task.step_limit[1], abs=1e-12)
+        assert np.allclose(s.info["reference"][[0, 2]], before[[0, 2]], atol=1e-12)
+        assert np.allclose(s.info["stiffness"], ESCAPE_STIFFNESS)
+    assert out.depth_mm > 5.0  # the push got the peg deeper than the policy left it
+
+
+def test_a_peg_resting_on_the_surface_beside_the_hole_is_not_a_stall():
+    from vcskill.rollout import Start, rollout
+
+    task = TaskConfig(stall_escape_after=1, max_steps=15, hole_offset_range_mm=3.0)
+    steps = []
+    rollout(PegInHoleEnv(task), _PushThenStop(task), Start(0.0, 2.5), seed=0, on_step=steps.append)
+    assert max(s.info["depth_mm"] for s in steps) < 1.0
+    assert not any(s.info["stall_escape"] for s in steps)
+
+
+def test_stall_escape_after_must_be_a_non_negative_integer():
+    from vcskill.task import ConfigError
+
+    for bad in (-1, 2.5, True):
+        with pytest.raises(ConfigError, match="stall_escape_after"):
+            TaskConfig(stall_escape_after=bad)

@@ -65,7 +65,7 @@ import numpy as np
 from gymnasium import spaces
 
 from vcskill.reward import is_overload, reward_terms, terminal_reward
-from vcskill.safety import lppr
+from vcskill.safety import ESCAPE_STIFFNESS, StallEscape, lppr
 from vcskill.sim import PhysicsConfig, StiffnessRobot, physics_for
 from vcskill.task import (
     GEOMETRY_FIELDS,
@@ -130,6 +130,8 @@ class PegInHoleEnv(gym.Env):
         self._last_wrench = np.zeros(n)
         self._pending_overload = False  # the last step overloaded: LPPR acts next
         self._recoveries_in_a_row = 0
+        self._escape = StallEscape(self.task.stall_escape_after, self.task.step_limit,
+                                   self.task.per_dof(ESCAPE_STIFFNESS))
         self._last_info: dict = {}
 
     def _make_spaces(self) -> None:
@@ -357,6 +359,7 @@ class PegInHoleEnv(gym.Env):
             start_info = self._fresh_start(options)
         self._pending_overload = False
         self._steps = 0
+        self._escape.reset()
         wrench = self._sense(self.robot.sensed_wrench())
         self._prev_pose = self.robot.pose
         self._prev_wrench = wrench
@@ -371,6 +374,9 @@ class PegInHoleEnv(gym.Env):
     def step(self, action):
         physical, clipped = self.decode_action(action)
         t = self.task
+        escape_active = self._escape.acting()
+        if escape_active:  # the stall escape acts in place of the learner (TaskConfig.stall_escape_after)
+            physical = self._escape.physical_action()
         lppr_active = False
         event = None
         reference = self.robot.reference
@@ -397,6 +403,7 @@ class PegInHoleEnv(gym.Env):
             event["after"] = wrench.tolist()
             event["inside_after_one"] = not bool(is_overload(wrench, t).any())
 
+        self._escape.observe(obs[t.xi_index] * t.hole_depth_mm, -obs[t.dy_index] * 1e3, lppr_active)
         overload = bool(is_overload(wrench, t).any()) and sim_error is None
         success = obs[t.xi_index] > t.success_depth_fraction and not overload
         out = self._out_of_workspace() and sim_error is None
@@ -418,6 +425,7 @@ class PegInHoleEnv(gym.Env):
             info["lppr_event"] = event
         info.update(
             success=bool(success), overload=overload, out_of_workspace=bool(out), lppr_active=lppr_active,
+            stall_escape=escape_active,
             reward_terms=terms, sim_error=sim_error, settled=result.settled, substeps=result.substeps,
             residual=result.residual, penetration_um=result.penetration * 1e6, retried=result.retried,
         )
@@ -438,6 +446,7 @@ class PegInHoleEnv(gym.Env):
             "overload": False,
             "out_of_workspace": False,
             "lppr_active": False,
+            "stall_escape": False,
             "sim_error": None,
             "clipped": clipped,
             "depth_mm": float(obs[self.task.xi_index] * self.task.hole_depth_mm),

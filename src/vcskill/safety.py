@@ -1,4 +1,5 @@
-"""LPPR — largest possible potential energy restriction (paper §II.C), as pure functions.
+"""The cell's safety controllers: LPPR — largest possible potential energy restriction (paper §II.C),
+as pure functions — and the stall escape (beyond the paper).
 
 On overload the robot controller pulls the reference toward the actual pose, per DOF:
 ε = min(1, (f^Lmt / |f|)²)  (eq. 7) and x_d' = ε∘x_d + (1 − ε)∘x  (eq. 5).
@@ -36,3 +37,47 @@ def max_potential_energy(deviation: np.ndarray, stiffness_limit: np.ndarray) -> 
     """max(p) = ½ k^Lmt e² per DOF, eq. (6)."""
     deviation = np.asarray(deviation, dtype=float)
     return 0.5 * np.asarray(stiffness_limit, dtype=float) * deviation**2  # eq. (6)
+
+
+# --- the stall escape (beyond the paper; TaskConfig.stall_escape_after) ---------------------------
+ESCAPE_STEPS = 5
+"""Steps the stall escape pushes once it has detected a stall."""
+ESCAPE_STIFFNESS = (1000.0, 2000.0, 5.0)
+"""(k_x, k_y, k_w) [N/m, N/m, N·m/rad] of the escape's push: the constant push's (a spatial task takes each
+DOF's kind's value): k_y makes the 1 mm steps a growing press, the soft k_w leaves the peg's axis to the walls."""
+STALL_INSIDE_MM = 1.0
+"""Only a tip deeper than this in the hole can stall (a peg resting beside the hole is the search's)."""
+STALL_SINK_MM = 0.01
+"""A step in which the pose sank less than this along the insertion axis is a stalled one."""
+
+
+class StallEscape:
+    """Counts stalled steps — the tip deeper than STALL_INSIDE_MM, the pose sinking less than STALL_SINK_MM,
+    LPPR idle — and, after ``after`` of them in a row, pushes for ESCAPE_STEPS steps (``physical_action``):
+    −Δy^Lmt along the insertion axis, every other reference increment 0, ESCAPE_STIFFNESS."""
+
+    def __init__(self, after: int, step_limit: np.ndarray, stiffness: np.ndarray):
+        self.after = int(after)
+        delta = np.zeros_like(np.asarray(step_limit, dtype=float))
+        delta[1] = -step_limit[1]  # y, the insertion axis, in both DOF sets
+        self.push = np.concatenate([delta, np.asarray(stiffness, dtype=float)])
+        self.reset()
+
+    def reset(self) -> None:
+        self.stalled, self.left = 0, 0
+
+    def acting(self) -> bool:
+        """Whether the escape acts in the coming step."""
+        return self.left > 0
+
+    def physical_action(self) -> np.ndarray:
+        """The push [Δx_d (n), k (n)], one step of it spent."""
+        self.left -= 1
+        return self.push.copy()
+
+    def observe(self, depth_mm: float, sank_mm: float, lppr_active: bool) -> None:
+        """After a step: the tip's depth in the hole and how far the pose sank along the insertion axis."""
+        stalled = depth_mm > STALL_INSIDE_MM and sank_mm < STALL_SINK_MM and not lppr_active
+        self.stalled = self.stalled + 1 if stalled else 0
+        if self.after and self.stalled >= self.after and not self.acting():
+            self.left, self.stalled = ESCAPE_STEPS, 0

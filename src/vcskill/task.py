@@ -126,6 +126,14 @@ class TaskConfig:
     max_stiffness_w_Nm_per_rad: float = 200.0
     """k_w^Lmt."""
 
+    stall_escape_after: int = 0
+    """The stall escape (beyond the paper; 0 = off): once the tip is inside the hole (deeper than 1 mm)
+    and has not sunk 0.01 mm for this many steps in a row, the controller pushes for
+    ``vcskill.safety.ESCAPE_STEPS`` steps in place of the learner — −Δy^Lmt a step, ESCAPE_STIFFNESS —
+    as LPPR acts in place of it on an overload, and its steps are not stored for the learner. A
+    deterministic policy that stops pushing in a stalled state holds it to the time-out
+    (docs/search.md, "Why the learned policy fails a misaligned hole")."""
+
     # --- reward (eq. 10, 11) and episode ---
     reward_weights: tuple[float, float, float] = (1.0, 1.0, 0.1)
     """(w_dis, w_f, w_stf) of eq. (10)."""
@@ -225,6 +233,9 @@ class TaskConfig:
             raise ConfigError("peg_length_mm", "the peg must be longer than the hole is deep")
         if not 0 < self.success_depth_fraction <= 1:
             raise ConfigError("success_depth_fraction", "must lie in (0, 1]")
+        if not (isinstance(self.stall_escape_after, int) and not isinstance(self.stall_escape_after, bool)
+                and self.stall_escape_after >= 0):
+            raise ConfigError("stall_escape_after", f"must be a non-negative integer, got {self.stall_escape_after!r}")
         if not (isinstance(self.max_steps, int) and self.max_steps > 0):
             raise ConfigError("max_steps", f"must be a positive integer, got {self.max_steps!r}")
         if len(self.reward_weights) != 3 or any(w < 0 for w in self.reward_weights):

@@ -309,10 +309,11 @@ class Trainer:
         return record
 
     def _learn(self, step: Step, source: str, stats: EpisodeStats) -> None:
-        """Algorithm 1 after executing a_t: store the transition unless LPPR acted, then one update."""
+        """Algorithm 1 after executing a_t: store the transition unless LPPR or the stall escape acted, then
+        one update."""
         stats.overloads += int(step.info["overload"])
-        if step.info["lppr_active"] or step.info["sim_error"]:
-            # u = [a, ε] was not the learner's action (eq. 20): no R_DDPG, no R_fitting
+        if step.info["lppr_active"] or step.info.get("stall_escape", False) or step.info["sim_error"]:
+            # u = [a, ε] was not the learner's action (eq. 20), nor the escape's push: no R_DDPG, no R_fitting
             stats.skipped += 1
             stats.lppr_events += int(step.info["lppr_active"])
         else:

@@ -42,7 +42,7 @@ from vcskill.env import (
     start_height,
 )
 from vcskill.reward import is_overload, reward_terms, terminal_reward
-from vcskill.safety import lppr
+from vcskill.safety import ESCAPE_STIFFNESS, StallEscape, lppr
 from vcskill.task import ConfigError, TaskConfig
 
 SIMULATED_CELL_FIELDS = ("sensor_bias_N", "stiffness_error", "hole_axis_deg", "randomize")
@@ -105,6 +105,8 @@ class ImpedanceBackend:
         self._last: RobotState | None = None  # the state after the last reset or step
         self._pending_overload = False
         self._recoveries_in_a_row = 0
+        self._escape = StallEscape(self.task.stall_escape_after, self.task.step_limit,
+                                   self.task.per_dof(ESCAPE_STIFFNESS))
 
     # --- reset -------------------------------------------------------------------------------
     def reset(self, seed, options):
@@ -117,6 +119,7 @@ class ImpedanceBackend:
         start = self._recover() if recover else self._fresh_start(options)
         self._pending_overload = False
         self._steps = 0
+        self._escape.reset()
         self._last = self.robot.read_state()
         obs = self._observation(self._last, self._last)
         return obs, self._info(obs, self._last) | start
@@ -163,6 +166,9 @@ class ImpedanceBackend:
     # --- step --------------------------------------------------------------------------------
     def step(self, action):
         t, before = self.task, self.robot.read_state()
+        escape_active = self._escape.acting()
+        if escape_active:  # the stall escape pushes in place of the learner (TaskConfig.stall_escape_after)
+            action = self._escape.physical_action()
         reference, lppr_active = before.reference, False
         if self._pending_overload:  # "continue" mode: LPPR acts first in this step (eq. 5, 7)
             reference, _, lppr_active = lppr(reference, before.pose, self._last.wrench, t.force_limit)
@@ -171,6 +177,7 @@ class ImpedanceBackend:
         state = self.robot.read_state()
         self._steps += 1
         obs = self._observation(state, before)
+        self._escape.observe(obs[t.xi_index] * t.hole_depth_mm, -obs[t.dy_index] * 1e3, lppr_active)
         overload = bool(is_overload(state.wrench, t).any())
         success = bool(obs[t.xi_index] > t.success_depth_fraction and not overload)
         out = self._out_of_workspace(state.pose)
@@ -184,7 +191,8 @@ class ImpedanceBackend:
             self._recoveries_in_a_row = 0
         self._last = state
         info = self._info(obs, state) | {"success": success, "overload": overload, "out_of_workspace": out,
-                                         "lppr_active": lppr_active, "reward_terms": terms}
+                                         "lppr_active": lppr_active, "stall_escape": escape_active,
+                                         "reward_terms": terms}
         return obs, float(sum(terms.values())), terminated, truncated, info
 
     # --- sensing -----------------------------------------------------------------------------
