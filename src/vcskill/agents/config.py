@@ -406,8 +406,9 @@ PRESETS: dict[str, dict] = {
     "cell": _CELL,
     # beyond the paper: one skill for cells it never met — the cell recipe trained on cells drawn per
     # episode over the robustness suite's ranges (issue 20; docs/search.md, "The robust preset")
+    # (and the stall escape: its policies stop pushing in a hole whose axis is off the robot's)
     "robust": merge_changes(_CELL, {"task": {
-        "hole_offset_range_mm": 2.0, "stiffness_error": 0.3, "hole_axis_deg": 1.0,
+        "hole_offset_range_mm": 2.0, "stiffness_error": 0.3, "hole_axis_deg": 1.0, "stall_escape_after": 3,
         "randomize": {"friction": [0.1, 0.8], "hole_width_mm": [23.02, 23.5], "force_noise_N": [0.0, 1.0]}}}),
 }
 
@@ -431,7 +432,8 @@ PRESET_HELP: dict[str, str] = {
             "episodes with DAgger labels (cloning weight 1.0, share 0.5, no self-imitation), the sensor tared at "
             "every fresh start, the plateau freeze (patience 2)",
     "robust": "the cell preset trained on cells drawn per episode: friction U(0.1, 0.8), clearance U(0.02, 0.5) mm, "
-              "force noise U(0, 1) N, hole offsets ±2 mm, stiffness error ±30 %, hole axis ±1°",
+              "force noise U(0, 1) N, hole offsets ±2 mm, stiffness error ±30 %, hole axis ±1°, and the stall escape "
+              "(the controller pushes once the peg has not sunk for 3 steps inside the hole)",
 }
 
 
