@@ -626,3 +626,31 @@ def test_a_step_the_stall_escape_acted_in_is_not_stored_for_the_learner(tmp_path
     record = trainer.run_episode()
     assert record.skipped == sum(flagged) >= 1
     assert record.stored == len(flagged) - sum(flagged) == trainer.model.replay_buffer.pos
+
+
+def test_a_success_the_stall_escape_pushed_in_is_not_cloned_as_the_actors_own():
+    import types
+
+    from vcskill.agents.training import DemoCollector
+
+    class Demos:
+        def __init__(self):
+            self.added = []
+
+        def add(self, obs, action, kind):
+            self.added.append(kind)
+
+    class NoGuide:
+        def expert_label(self, obs):
+            return None
+
+    step = types.SimpleNamespace(obs=np.zeros(13), action=np.zeros(6))
+    demos = Demos()
+    collector = DemoCollector(demos, NoGuide(), self_imitation=True)
+    collector.on_stored(step, "actor")
+    collector.on_escape()
+    collector.on_episode_end(success=True)
+    assert demos.added == []
+    collector.on_stored(step, "actor")  # the next episode is the actor's own again
+    collector.on_episode_end(success=True)
+    assert demos.added == ["self"]

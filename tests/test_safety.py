@@ -105,7 +105,7 @@ class _PushThenStop:
     def act(self, obs, info):
         deep = info.get("depth_mm", 0.0) > 3.0
         delta = [0.0, 0.0 if deep else -1e-3, 0.0]
-        return normalize_action(np.array([*delta, 1000.0, 2000.0, 5.0]), self.task)
+        return normalize_action(np.array([*delta, 1500.0, 2500.0, 50.0]), self.task)  # not the escape's k
 
 
 def _stalling_episode(after: int):
@@ -160,3 +160,38 @@ def test_stall_escape_after_must_be_a_non_negative_integer():
     for bad in (-1, 2.5, True):
         with pytest.raises(ConfigError, match="stall_escape_after"):
             TaskConfig(stall_escape_after=bad)
+
+
+def _pattern(escape, steps: int, overload_at: int | None = None) -> str:
+    """'L' where the learner acts, 'E' where the escape does, for a peg that never sinks, 3 mm in."""
+    out = []
+    for t in range(steps):
+        if escape.acting():
+            escape.physical_action()
+            out.append("E")
+        else:
+            out.append("L")
+        escape.observe(3.0, 0.0, lppr_active=False, overload=t == overload_at)
+    return "".join(out)
+
+
+def test_after_a_push_that_did_not_help_the_learner_gets_its_steps_back():
+    from vcskill.safety import ESCAPE_STEPS, StallEscape
+
+    escape = StallEscape.for_task(TaskConfig(stall_escape_after=3))
+    assert _pattern(escape, 19) == "LLL" + "E" * ESCAPE_STEPS + "LLL" + "E" * ESCAPE_STEPS + "LLL"
+
+
+def test_an_overload_ends_the_push():
+    from vcskill.safety import StallEscape
+
+    escape = StallEscape.for_task(TaskConfig(stall_escape_after=3))
+    assert _pattern(escape, 12, overload_at=4) == "LLLEE" + "LLL" + "EEEE"  # the step after the overload: L
+
+
+def test_the_escape_push_stays_within_the_task_stiffness_limits():
+    from vcskill.safety import StallEscape
+
+    task = TaskConfig(stall_escape_after=3, max_stiffness_xy_N_per_m=1500.0, max_stiffness_w_Nm_per_rad=2.0)
+    push = StallEscape.for_task(task).push
+    assert np.allclose(push[3:], [1000.0, 1500.0, 2.0]) and push[1] == -task.step_limit[1]

@@ -65,7 +65,7 @@ import numpy as np
 from gymnasium import spaces
 
 from vcskill.reward import is_overload, reward_terms, terminal_reward
-from vcskill.safety import ESCAPE_STIFFNESS, StallEscape, lppr
+from vcskill.safety import StallEscape, lppr
 from vcskill.sim import PhysicsConfig, StiffnessRobot, physics_for
 from vcskill.task import (
     GEOMETRY_FIELDS,
@@ -130,8 +130,7 @@ class PegInHoleEnv(gym.Env):
         self._last_wrench = np.zeros(n)
         self._pending_overload = False  # the last step overloaded: LPPR acts next
         self._recoveries_in_a_row = 0
-        self._escape = StallEscape(self.task.stall_escape_after, self.task.step_limit,
-                                   self.task.per_dof(ESCAPE_STIFFNESS))
+        self._escape = StallEscape.for_task(self.task)
         self._last_info: dict = {}
 
     def _make_spaces(self) -> None:
@@ -301,6 +300,8 @@ class PegInHoleEnv(gym.Env):
     def __setstate__(self, state: dict) -> None:
         # an env pickled (a training checkpoint) before the cell was configurable: the nominal cell
         self.__dict__.update(state)
+        if "_escape" not in state:  # pickled before the stall escape (its task has it off)
+            self._escape = StallEscape.for_task(self.task)
         if "_tare" not in state:  # pickled before the sensor tare
             self._tare = np.zeros(len(self._bias)) if "_bias" in state else np.zeros(3)
         if "cell" not in state:
@@ -403,8 +404,8 @@ class PegInHoleEnv(gym.Env):
             event["after"] = wrench.tolist()
             event["inside_after_one"] = not bool(is_overload(wrench, t).any())
 
-        self._escape.observe(obs[t.xi_index] * t.hole_depth_mm, -obs[t.dy_index] * 1e3, lppr_active)
         overload = bool(is_overload(wrench, t).any()) and sim_error is None
+        self._escape.observe(obs[t.xi_index] * t.hole_depth_mm, -obs[t.dy_index] * 1e3, lppr_active, overload)
         success = obs[t.xi_index] > t.success_depth_fraction and not overload
         out = self._out_of_workspace() and sim_error is None
         terms = reward_terms(obs[t.dy_index], wrench, physical[n:], t)  # eq. (10)

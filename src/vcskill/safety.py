@@ -53,8 +53,10 @@ STALL_SINK_MM = 0.01
 
 class StallEscape:
     """Counts stalled steps — the tip deeper than STALL_INSIDE_MM, the pose sinking less than STALL_SINK_MM,
-    LPPR idle — and, after ``after`` of them in a row, pushes for ESCAPE_STEPS steps (``physical_action``):
-    −Δy^Lmt along the insertion axis, every other reference increment 0, ESCAPE_STIFFNESS."""
+    neither LPPR nor an overload — and, after ``after`` of them in a row, pushes for ESCAPE_STEPS steps
+    (``physical_action``): −Δy^Lmt along the insertion axis, every other reference increment 0,
+    ``stiffness``. The push's own steps never count: after it the learner has ``after`` steps again before
+    the next one. An overload or LPPR ends a push (LPPR's pull-back is not to be pushed against)."""
 
     def __init__(self, after: int, step_limit: np.ndarray, stiffness: np.ndarray):
         self.after = int(after)
@@ -63,8 +65,15 @@ class StallEscape:
         self.push = np.concatenate([delta, np.asarray(stiffness, dtype=float)])
         self.reset()
 
+    @classmethod
+    def for_task(cls, task) -> StallEscape:
+        """The escape of ``task`` (a TaskConfig): its ``stall_escape_after``, step limit, and ESCAPE_STIFFNESS per
+        DOF kind, clipped to the task's stiffness limits."""
+        stiffness = np.minimum(task.per_dof(ESCAPE_STIFFNESS), task.stiffness_limit)
+        return cls(task.stall_escape_after, task.step_limit, stiffness)
+
     def reset(self) -> None:
-        self.stalled, self.left = 0, 0
+        self.stalled, self.left, self.pushed = 0, 0, False
 
     def acting(self) -> bool:
         """Whether the escape acts in the coming step."""
@@ -73,11 +82,18 @@ class StallEscape:
     def physical_action(self) -> np.ndarray:
         """The push [Δx_d (n), k (n)], one step of it spent."""
         self.left -= 1
+        self.pushed = True
         return self.push.copy()
 
-    def observe(self, depth_mm: float, sank_mm: float, lppr_active: bool) -> None:
-        """After a step: the tip's depth in the hole and how far the pose sank along the insertion axis."""
-        stalled = depth_mm > STALL_INSIDE_MM and sank_mm < STALL_SINK_MM and not lppr_active
+    def observe(self, depth_mm: float, sank_mm: float, lppr_active: bool, overload: bool) -> None:
+        """After a step: the tip's depth in the hole, how far the pose sank along the insertion axis, and
+        whether LPPR acted in it or it ended overloaded."""
+        if lppr_active or overload:
+            self.left = 0
+        if self.pushed:  # the escape's own step: not the learner's stall
+            self.pushed, self.stalled = False, 0
+            return
+        stalled = depth_mm > STALL_INSIDE_MM and sank_mm < STALL_SINK_MM and not (lppr_active or overload)
         self.stalled = self.stalled + 1 if stalled else 0
-        if self.after and self.stalled >= self.after and not self.acting():
+        if self.after and self.stalled >= self.after:
             self.left, self.stalled = ESCAPE_STEPS, 0

@@ -150,6 +150,8 @@ class DemoCollector:
     def __init__(self, demos: DemoBuffer, exploration: ExplorationMechanism, self_imitation: bool):
         self.demos, self.exploration, self.self_imitation = demos, exploration, self_imitation
         self.own_steps: list = []
+        self.escaped = False
+        """The stall escape acted in this episode: a success is then not the actor's own."""
 
     def on_stored(self, step: Step, source: str) -> None:
         if source == "mpc":
@@ -161,11 +163,15 @@ class DemoCollector:
         if label is not None:
             self.demos.add(step.obs, label, "guide")  # the guide's answer to where the actor went
 
+    def on_escape(self) -> None:
+        """The stall escape pushed in place of the learner in this episode."""
+        self.escaped = True
+
     def on_episode_end(self, success: bool) -> None:
-        if success:  # self-imitation: the actor's own success joins the demonstrations
+        if success and not self.escaped:  # self-imitation: the actor's own success joins the demonstrations
             for s, a in self.own_steps:
                 self.demos.add(s, a, "self")
-        self.own_steps = []
+        self.own_steps, self.escaped = [], False
 
 
 def make_exploration(config: TrainConfig, rng: np.random.Generator) -> ExplorationMechanism:
@@ -316,6 +322,8 @@ class Trainer:
             # u = [a, ε] was not the learner's action (eq. 20), nor the escape's push: no R_DDPG, no R_fitting
             stats.skipped += 1
             stats.lppr_events += int(step.info["lppr_active"])
+            if step.info.get("stall_escape", False) and self.demo_collector is not None:
+                self.demo_collector.on_escape()
         else:
             # an episode end without termination is a time-out: SB3 bootstraps through it
             self.model.replay_buffer.add(

@@ -32,6 +32,7 @@ import math
 import os
 import socket
 import time
+import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -142,6 +143,10 @@ class RemotePegInHoleEnv(gym.Env):
             differences = robot_differences(task, self.on_overload, self.task, self.on_overload, LIMIT_FIELDS)
             if differences:
                 raise ValueError(f"the robot at {self.url} differs from the task you passed: {'; '.join(differences)}")
+            if task.stall_escape_after:  # the hello does not carry it: the robot side runs its own task's
+                warnings.warn(f"stall_escape_after = {task.stall_escape_after} acts on the robot's side only if its "
+                              "task has it (ImpedanceBackend's task, or `vcskill serve-sim --task FILE`); the "
+                              "robot does not announce it", stacklevel=3)
         if on_overload is not None and on_overload != self.on_overload:
             raise ValueError(f"the robot at {self.url} runs on_overload={self.on_overload!r}, you asked for "
                              f"{on_overload!r}; start the robot side with that mode")

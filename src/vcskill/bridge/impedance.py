@@ -42,7 +42,7 @@ from vcskill.env import (
     start_height,
 )
 from vcskill.reward import is_overload, reward_terms, terminal_reward
-from vcskill.safety import ESCAPE_STIFFNESS, StallEscape, lppr
+from vcskill.safety import StallEscape, lppr
 from vcskill.task import ConfigError, TaskConfig
 
 SIMULATED_CELL_FIELDS = ("sensor_bias_N", "stiffness_error", "hole_axis_deg", "randomize")
@@ -105,8 +105,7 @@ class ImpedanceBackend:
         self._last: RobotState | None = None  # the state after the last reset or step
         self._pending_overload = False
         self._recoveries_in_a_row = 0
-        self._escape = StallEscape(self.task.stall_escape_after, self.task.step_limit,
-                                   self.task.per_dof(ESCAPE_STIFFNESS))
+        self._escape = StallEscape.for_task(self.task)
 
     # --- reset -------------------------------------------------------------------------------
     def reset(self, seed, options):
@@ -177,8 +176,8 @@ class ImpedanceBackend:
         state = self.robot.read_state()
         self._steps += 1
         obs = self._observation(state, before)
-        self._escape.observe(obs[t.xi_index] * t.hole_depth_mm, -obs[t.dy_index] * 1e3, lppr_active)
         overload = bool(is_overload(state.wrench, t).any())
+        self._escape.observe(obs[t.xi_index] * t.hole_depth_mm, -obs[t.dy_index] * 1e3, lppr_active, overload)
         success = bool(obs[t.xi_index] > t.success_depth_fraction and not overload)
         out = self._out_of_workspace(state.pose)
         terms = reward_terms(obs[t.dy_index], state.wrench, action[n:], t)  # eq. (10)
@@ -220,7 +219,7 @@ class ImpedanceBackend:
     def _info(self, obs: np.ndarray, state: RobotState) -> dict:
         depth_mm = float(obs[self.task.xi_index] * self.task.hole_depth_mm)
         return {"success": False, "overload": False, "out_of_workspace": False, "lppr_active": False,
-                "clipped": False, "sim_error": None, "depth_mm": depth_mm,
+                "stall_escape": False, "clipped": False, "sim_error": None, "depth_mm": depth_mm,
                 "pose": state.pose, "tip_position": self._tip_position(state.pose),
                 "reference": state.reference, "stiffness": state.stiffness,
                 "wrench": state.wrench, "reward_terms": {}}

@@ -185,7 +185,7 @@ class GuideController:
         self.guide.reset()
 
     def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
-        if self._last is not None and not info.get("lppr_active", False):
+        if self._last is not None and not (info.get("lppr_active", False) or info.get("stall_escape", False)):
             self.guide.observe(*self._last, obs)
         action = np.asarray(self.guide.act(obs), dtype=np.float32)
         self._last = (np.asarray(obs, float), action)
@@ -215,7 +215,7 @@ class MPCController:
 
     def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
         # feed the transition that led here (Algorithm 1: R_fitting gets every stored step)
-        if self._last is not None and not info.get("lppr_active", False):
+        if self._last is not None and not (info.get("lppr_active", False) or info.get("stall_escape", False)):
             self.mpc.observe(*self._last, obs)
         action = self.mpc.act(obs)
         self._last = (np.asarray(obs, float), action)
