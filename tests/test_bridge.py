@@ -832,7 +832,8 @@ def test_vcskill_train_runs_end_to_end_through_the_bridge(tmp_path):
 def test_vcskill_train_with_the_cell_preset_runs_through_the_bridge(tmp_path):
     """`vcskill train --preset cell --robot` (issue 20: the skill for the user's cell): its tilt and position
     inputs cross the bridge; the run equals an in-process one — log and actor weights. The simulated robot
-    tares its sensor as the preset's cell does (a real robot zeroes its own; ImpedanceBackend refuses the tare)."""
+    tares its sensor and runs the stall escape as the preset's cell does (a real robot zeroes its own sensor;
+    ImpedanceBackend refuses the tare), and the client warns that the robot's task decides the escape."""
     import csv
     import zipfile
 
@@ -840,8 +841,9 @@ def test_vcskill_train_with_the_cell_preset_runs_through_the_bridge(tmp_path):
 
     args = ["train", "--method", "mge", "--preset", "cell", "--episodes", "2", "--seed", "4", "--no-tensorboard",
             "--quiet"]
-    with SimServer(port=0, task=TaskConfig(tare_sensor=True)) as server:
-        assert main([*args, "--robot", server.url, "--out", str(tmp_path / "remote")]) == 0
+    with SimServer(port=0, task=TaskConfig(tare_sensor=True, stall_escape_after=3)) as server:
+        with pytest.warns(UserWarning, match="stall_escape_after"):
+            assert main([*args, "--robot", server.url, "--out", str(tmp_path / "remote")]) == 0
     assert main([*args, "--out", str(tmp_path / "local")]) == 0
     remote, local = (list(csv.DictReader((tmp_path / run / "episodes.csv").open())) for run in ("remote", "local"))
     keys = ("episode_return", "length", "success", "overloads", "action_source")

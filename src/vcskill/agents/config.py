@@ -384,8 +384,9 @@ _PAPER_LEARNER = {"learner": {"actor_noise_scale": 1.0, "symmetric_actor": False
 
 # What a peg on a dry edge needs is to be upright before it is pushed (the upright guide, standing down
 # inside, where the hole's own axis rules) and slid over to the opening when it missed it (the search
-# guide); the tilt and the tip position let the actor learn both; the sensor is tared as a cell does.
-_CELL = {"task": {"observe_tilt": True, "observe_position": True, "tare_sensor": True},
+# guide); the tilt and the tip position let the actor learn both; the sensor is tared as a cell does; the
+# stall escape pushes a peg its policy stopped pushing inside the hole.
+_CELL = {"task": {"observe_tilt": True, "observe_position": True, "tare_sensor": True, "stall_escape_after": 3},
          "guide": {"upright_above_deg": 0.5, "upright_until_depth_mm": 6.0, "search": True, "episodes": 20},
          "cloning": {"self_imitation": False, "guide_share": 0.5, "weight": 1.0},
          "run": {"plateau_patience": 2}}
@@ -406,9 +407,8 @@ PRESETS: dict[str, dict] = {
     "cell": _CELL,
     # beyond the paper: one skill for cells it never met — the cell recipe trained on cells drawn per
     # episode over the robustness suite's ranges (issue 20; docs/search.md, "The robust preset")
-    # (and the stall escape: its policies stop pushing in a hole whose axis is off the robot's)
     "robust": merge_changes(_CELL, {"task": {
-        "hole_offset_range_mm": 2.0, "stiffness_error": 0.3, "hole_axis_deg": 1.0, "stall_escape_after": 3,
+        "hole_offset_range_mm": 2.0, "stiffness_error": 0.3, "hole_axis_deg": 1.0,
         "randomize": {"friction": [0.1, 0.8], "hole_width_mm": [23.02, 23.5], "force_noise_N": [0.0, 1.0]}}}),
 }
 
@@ -430,10 +430,10 @@ PRESET_HELP: dict[str, str] = {
             "is off). Departs from the paper as the default, and: the measured tilt and the lateral tip position as "
             "inputs, an upright guide (above 0.5°, down to 6 mm) and the search guide before the MPC for I = 20 "
             "episodes with DAgger labels (cloning weight 1.0, share 0.5, no self-imitation), the sensor tared at "
-            "every fresh start, the plateau freeze (patience 2)",
+            "every fresh start, the plateau freeze (patience 2), the stall escape (the controller pushes once the peg "
+            "has not sunk for 3 steps inside the hole)",
     "robust": "the cell preset trained on cells drawn per episode: friction U(0.1, 0.8), clearance U(0.02, 0.5) mm, "
-              "force noise U(0, 1) N, hole offsets ±2 mm, stiffness error ±30 %, hole axis ±1°, and the stall escape "
-              "(the controller pushes once the peg has not sunk for 3 steps inside the hole)",
+              "force noise U(0, 1) N, hole offsets ±2 mm, stiffness error ±30 %, hole axis ±1°",
 }
 
 
