@@ -39,6 +39,12 @@ def max_potential_energy(deviation: np.ndarray, stiffness_limit: np.ndarray) -> 
     return 0.5 * np.asarray(stiffness_limit, dtype=float) * deviation**2  # eq. (6)
 
 
+def overridden(info: dict) -> bool:
+    """Whether a safety controller acted on a step (``info``): LPPR over the learner's action (u = [a, ε],
+    eq. 20) or the stall escape in its place. Such a transition is not the learner's: no R_DDPG, no fit."""
+    return bool(info.get("lppr_active", False) or info.get("stall_escape", False))
+
+
 # --- the stall escape (beyond the paper; TaskConfig.stall_escape_after) ---------------------------
 ESCAPE_STEPS = 5
 """Steps the stall escape pushes once it has detected a stall."""

@@ -126,6 +126,7 @@ class TaskConfig:
     max_stiffness_w_Nm_per_rad: float = 200.0
     """k_w^Lmt."""
 
+    # --- beyond the paper: the controller's answer to a stall, as LPPR's to an overload ---
     stall_escape_after: int = 0
     """The stall escape (beyond the paper; 0 = off): once the tip is inside the hole (deeper than 1 mm)
     and has not sunk 0.01 mm for this many steps in a row, the controller pushes for

@@ -64,6 +64,7 @@ from vcskill.errors import UsageError
 from vcskill.files import atomic_write_text, atomic_write_with
 from vcskill.registration import make_env
 from vcskill.rollout import Step, rollout
+from vcskill.safety import overridden
 
 LOG_FILE = "episodes.csv"
 CELLS_FILE = "cells.csv"
@@ -318,8 +319,7 @@ class Trainer:
         """Algorithm 1 after executing a_t: store the transition unless LPPR or the stall escape acted, then
         one update."""
         stats.overloads += int(step.info["overload"])
-        if step.info["lppr_active"] or step.info.get("stall_escape", False) or step.info["sim_error"]:
-            # u = [a, ε] was not the learner's action (eq. 20), nor the escape's push: no R_DDPG, no R_fitting
+        if overridden(step.info) or step.info["sim_error"]:  # not the learner's action: no R_DDPG, no R_fitting
             stats.skipped += 1
             stats.lppr_events += int(step.info["lppr_active"])
             if step.info.get("stall_escape", False) and self.demo_collector is not None:

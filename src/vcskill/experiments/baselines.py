@@ -19,6 +19,7 @@ from vcskill.agents.mge import UPRIGHT_STIFFNESS, Guide, make_guide
 from vcskill.agents.search import SEARCH_STIFFNESS, SpiralSweep
 from vcskill.env import start_height
 from vcskill.planning.settings import guide_planner
+from vcskill.safety import overridden
 from vcskill.task import TaskConfig, normalize_action
 
 UPRIGHT_TOLERANCE = math.radians(0.05)
@@ -185,7 +186,7 @@ class GuideController:
         self.guide.reset()
 
     def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
-        if self._last is not None and not (info.get("lppr_active", False) or info.get("stall_escape", False)):
+        if self._last is not None and not overridden(info):
             self.guide.observe(*self._last, obs)
         action = np.asarray(self.guide.act(obs), dtype=np.float32)
         self._last = (np.asarray(obs, float), action)
@@ -215,7 +216,7 @@ class MPCController:
 
     def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
         # feed the transition that led here (Algorithm 1: R_fitting gets every stored step)
-        if self._last is not None and not (info.get("lppr_active", False) or info.get("stall_escape", False)):
+        if self._last is not None and not overridden(info):
             self.mpc.observe(*self._last, obs)
         action = self.mpc.act(obs)
         self._last = (np.asarray(obs, float), action)

@@ -30,6 +30,7 @@ from vcskill.models import (
     WeightedAverageModel,
 )
 from vcskill.rollout import Step, rollout
+from vcskill.safety import overridden
 from vcskill.task import TaskConfig
 
 #: The paper's Table I: winning rate, mean error, error std.
@@ -119,8 +120,7 @@ def collect_episodes(task: TaskConfig, n_tuples: int, seed: int, progress=None) 
     while total < n_tuples:
         kept: list[Step] = []
         rollout(env, controller, seed=seed if first else None, on_step=kept.append)
-        kept = [k for k in kept if not k.info["lppr_active"] and not k.info.get("stall_escape", False)
-                and k.info["sim_error"] is None]
+        kept = [k for k in kept if not overridden(k.info) and k.info["sim_error"] is None]
         first = False
         kept = kept[:n_tuples - total]
         if kept:
