@@ -394,5 +394,7 @@ def test_unauthenticated_64kb_floods_do_not_slow_the_learner():
             flooder.wait()
         env.close()
         assert server.refused_connections > 0  # the flood was there, and was refused on arrival
-        idle, flood = (np.percentile(times[k], 99) for k in ("idle", "flood"))
-        assert flood <= 2 * idle, (idle * 1e3, flood * 1e3)
+        # Medians plus 2 ms: the regression this guards is 0.55 -> 32 ms at the median, while a p99
+        # on a shared 2-core CI machine is one scheduler hiccup (1.6 -> 3.3 ms failed a CI run).
+        idle, flood = (np.median(times[k]) for k in ("idle", "flood"))
+        assert flood <= 2 * idle + 2e-3, (idle * 1e3, flood * 1e3)
