@@ -19,6 +19,7 @@ from hypothesis import strategies as st
 from tests.conftest import serve_sim_process
 
 import vcskill  # noqa: F401  (registers the env)
+from vcskill.agents.config import TrainConfig
 from vcskill.bridge.client import RemotePegInHoleEnv
 from vcskill.bridge.protocol import (
     ERRORS,
@@ -40,7 +41,8 @@ from vcskill.bridge.protocol import (
 from vcskill.bridge.server import SimServer
 from vcskill.cli import serve_sim as commands
 from vcskill.env import PegInHoleEnv
-from vcskill.task import TaskConfig, denormalize_action
+from vcskill.safety import DEFAULT_ESCAPE_AFTER
+from vcskill.task import ConfigError, TaskConfig, denormalize_action
 
 TOKEN = "correct-horse-battery-staple"
 
@@ -701,6 +703,19 @@ def test_non_loopback_binding_requires_a_token():
     assert not is_loopback("0.0.0.0") and not is_loopback("") and not is_loopback("192.168.1.10")
 
 
+def test_serve_sim_runs_the_default_presets_stall_escape_unless_told_otherwise(tmp_path):
+    parser = argparse.ArgumentParser()
+    commands.add_arguments(parser)
+    served = lambda *argv: commands.served_task(parser.parse_args(list(argv))).stall_escape_after  # noqa: E731
+    cell = tmp_path / "cell.toml"
+    cell.write_text("friction = 0.6\n")
+    assert served() == TrainConfig.from_preset("default").task.stall_escape_after == DEFAULT_ESCAPE_AFTER
+    assert served("--task", str(cell)) == 0  # a cell file without the field: TaskConfig's default
+    assert served("--task", str(cell), "--stall-escape-after", "5") == 5 and served("--stall-escape-after", "0") == 0
+    with pytest.raises(ConfigError, match="stall_escape_after"):
+        served("--stall-escape-after", "-1")
+
+
 def test_version_mismatch_is_refused(server):
     raw = Raw(server.address)
     reply = raw.request({"type": "hello", "version": 2})
@@ -812,12 +827,13 @@ def test_serve_sim_command_end_to_end():
 
 
 def test_vcskill_train_runs_end_to_end_through_the_bridge(tmp_path):
-    """`vcskill train --robot` learns over a real socket; the remote run's log equals an in-process run's."""
+    """`vcskill train --robot` learns over a real socket; the remote run's log equals an in-process run's. The
+    simulated robot runs the default preset's stall escape, as `vcskill serve-sim` does without --task."""
     import csv
 
     from vcskill.cli import main
 
-    with SimServer(port=0) as server:
+    with SimServer(port=0, task=TaskConfig(stall_escape_after=DEFAULT_ESCAPE_AFTER)) as server:
         url = f"tcp://{server.address[0]}:{server.address[1]}"
         args = ["train", "--method", "ddpg", "--episodes", "3", "--seed", "4", "--no-tensorboard", "--quiet"]
         assert main([*args, "--robot", url, "--out", str(tmp_path / "remote")]) == 0
@@ -829,11 +845,24 @@ def test_vcskill_train_runs_end_to_end_through_the_bridge(tmp_path):
     assert [[r[k] for k in keys] for r in remote] == [[r[k] for k in keys] for r in local]
 
 
+def test_the_client_warns_when_the_robot_runs_another_stall_escape_than_the_learner_expects():
+    """The robot's own task decides the escape (its hello announces it): the client names both values when
+    they differ, and is silent when they agree."""
+    import warnings
+
+    with SimServer(port=0) as server:  # SimServer's task: TaskConfig's default, no escape
+        with pytest.warns(UserWarning, match=r"stall_escape_after = 3, the robot at .* runs 0"):
+            RemotePegInHoleEnv(server.url, task=TaskConfig(stall_escape_after=3)).close()
+        with warnings.catch_warnings():
+            warnings.filterwarnings("error", message=".*stall_escape_after", category=UserWarning)
+            RemotePegInHoleEnv(server.url, task=TaskConfig()).close()
+
+
 def test_vcskill_train_with_the_cell_preset_runs_through_the_bridge(tmp_path):
     """`vcskill train --preset cell --robot` (issue 20: the skill for the user's cell): its tilt and position
     inputs cross the bridge; the run equals an in-process one — log and actor weights. The simulated robot
     tares its sensor and runs the stall escape as the preset's cell does (a real robot zeroes its own sensor;
-    ImpedanceBackend refuses the tare), and the client warns that the robot's task decides the escape."""
+    ImpedanceBackend refuses the tare)."""
     import csv
     import zipfile
 
@@ -842,8 +871,7 @@ def test_vcskill_train_with_the_cell_preset_runs_through_the_bridge(tmp_path):
     args = ["train", "--method", "mge", "--preset", "cell", "--episodes", "2", "--seed", "4", "--no-tensorboard",
             "--quiet"]
     with SimServer(port=0, task=TaskConfig(tare_sensor=True, stall_escape_after=3)) as server:
-        with pytest.warns(UserWarning, match="stall_escape_after"):
-            assert main([*args, "--robot", server.url, "--out", str(tmp_path / "remote")]) == 0
+        assert main([*args, "--robot", server.url, "--out", str(tmp_path / "remote")]) == 0
     assert main([*args, "--out", str(tmp_path / "local")]) == 0
     remote, local = (list(csv.DictReader((tmp_path / run / "episodes.csv").open())) for run in ("remote", "local"))
     keys = ("episode_return", "length", "success", "overloads", "action_source")

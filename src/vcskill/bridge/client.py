@@ -143,10 +143,11 @@ class RemotePegInHoleEnv(gym.Env):
             differences = robot_differences(task, self.on_overload, self.task, self.on_overload, LIMIT_FIELDS)
             if differences:
                 raise ValueError(f"the robot at {self.url} differs from the task you passed: {'; '.join(differences)}")
-            if task.stall_escape_after:  # the hello does not carry it: the robot side runs its own task's
-                warnings.warn(f"stall_escape_after = {task.stall_escape_after} acts on the robot's side only if its "
-                              "task has it (ImpedanceBackend's task, or `vcskill serve-sim --task FILE`); the "
-                              "robot does not announce it", stacklevel=3)
+            if task.stall_escape_after != self.task.stall_escape_after:  # the robot side runs its own task's
+                warnings.warn(f"you train with stall_escape_after = {task.stall_escape_after}, the robot at {self.url} "
+                              f"runs {self.task.stall_escape_after} (0 also when its hello has no task object): its "
+                              "own task decides (ImpedanceBackend's task, or `vcskill serve-sim "
+                              "--stall-escape-after N`)", stacklevel=3)
         if on_overload is not None and on_overload != self.on_overload:
             raise ValueError(f"the robot at {self.url} runs on_overload={self.on_overload!r}, you asked for "
                              f"{on_overload!r}; start the robot side with that mode")

@@ -21,6 +21,7 @@ exits with status 0 within about a second, even when a learner has stopped readi
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import os
 import signal
@@ -33,6 +34,7 @@ from pathlib import Path
 from vcskill.bridge.protocol import DEFAULT_PORT, DEFAULT_WATCHDOG_S, MAX_MESSAGE_BYTES, TOKEN_ENV_VAR
 from vcskill.env import ON_OVERLOAD_MODES
 from vcskill.errors import UsageError
+from vcskill.safety import DEFAULT_ESCAPE_AFTER
 from vcskill.task import TaskConfig
 
 
@@ -60,6 +62,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "with LPPR in the next step (default recover)")
     parser.add_argument("--task", type=Path, default=None, metavar="TOML",
                         help="TOML file of TaskConfig fields (geometry, limits, friction ...); default: the paper's")
+    parser.add_argument("--stall-escape-after", type=int, default=None, metavar="N",
+                        help="the robot's stall escape: push after N stalled steps inside the hole, 0 off "
+                             f"(default: --task's value, {DEFAULT_ESCAPE_AFTER} without --task, as the learner's "
+                             "default preset)")
     parser.add_argument("--env", metavar="ID", default=None,
                         help="serve a registered vcskill env's cell (e.g. vcskill/PegInHole3D-v0: six DOFs), "
                              "over --task")
@@ -81,6 +87,23 @@ def load_task(path: Path | None) -> TaskConfig:
     return TaskConfig.from_dict(values.get("task", values))
 
 
+def served_task(args: argparse.Namespace) -> TaskConfig:
+    """The simulated robot's task: --task (default: the paper's cell), its stall escape from
+    --stall-escape-after (default: the file's, or the default preset's without a file), --env's DOFs."""
+    task = load_task(args.task)
+    escape = args.stall_escape_after if args.stall_escape_after is not None else (
+        task.stall_escape_after if args.task is not None else DEFAULT_ESCAPE_AFTER)
+    task = dataclasses.replace(task, stall_escape_after=escape)  # a negative N: ConfigError, a UsageError
+    if getattr(args, "env", None):
+        from vcskill.registration import env_task
+
+        try:
+            task = env_task(args.env, task)
+        except ValueError as exc:
+            raise UsageError(f"--env: {exc}") from None
+    return task
+
+
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
 _POLL_S = 0.1  # how often the main thread looks for a stop signal
 
@@ -99,14 +122,7 @@ def run(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     token = args.token if args.token is not None else os.environ.get(TOKEN_ENV_VAR) or None
-    task = load_task(args.task)
-    if getattr(args, "env", None):
-        from vcskill.registration import env_task
-
-        try:
-            task = env_task(args.env, task)
-        except ValueError as exc:
-            raise UsageError(f"--env: {exc}") from None
+    task = served_task(args)
     try:
         server = SimServer(
             host=args.host, port=args.port, token=token, timeout=args.timeout, idle_timeout=args.idle_timeout,
