@@ -7,6 +7,10 @@ training evaluation starts nor its Table II starts). Pools the seeds; writes dir
 (heatmap direction × θ per method) next to the runs:
 
     python benchmarks/held_out_directions.py --out results/3d-square --methods mge,ddpg,td3
+
+``--task FIELD=VALUE`` (repeatable, as ``vcskill evaluate --task``) changes the task the policies meet, e.g.
+``--task stall_escape_after=3 --suffix=-escape``: the same policies deployed with the stall escape, written
+to directions-escape.{csv,md,png}.
 """
 
 from __future__ import annotations
@@ -18,14 +22,16 @@ import numpy as np
 
 from vcskill.agents.evaluation import evaluate_directions
 from vcskill.agents.policy import load_policy
+from vcskill.cli.evaluate import evaluation_task
 from vcskill.experiments.learning import METHOD_LABELS
 from vcskill.experiments.robustness import TABLE2_SEED_OFFSET
 from vcskill.experiments.table1 import write_csv
 from vcskill.files import atomic_write_text
 
 
-def method_rows(runs: Path, method: str, angles: list[float], directions: int, trials: int) -> list[dict]:
-    """One row per (seed, φ, θ) of the method's delivered policies."""
+def method_rows(runs: Path, method: str, angles: list[float], directions: int, trials: int,
+                task_specs: list[str] = ()) -> list[dict]:
+    """One row per (seed, φ, θ) of the method's delivered policies, on their task with ``task_specs``."""
     rows = []
     def seed_of(path: Path) -> int:  # OUT/runs/METHOD/seed-N/run/policy.zip -> N
         return int(path.parts[-3].removeprefix("seed-"))
@@ -33,7 +39,8 @@ def method_rows(runs: Path, method: str, angles: list[float], directions: int, t
     for run in sorted((runs / method).glob("seed-*/run/policy.zip"), key=seed_of):
         seed = seed_of(run)
         policy = load_policy(run)
-        results = evaluate_directions(policy.act, policy.config.task, angles, directions, trials,
+        task = evaluation_task(policy.config.task, None, list(task_specs))
+        results = evaluate_directions(policy.act, task, angles, directions, trials,
                                       seed=TABLE2_SEED_OFFSET + seed + 1)
         rows += [{"method": method, "seed": seed, "direction_deg": d, "angle_deg": a, "trials": r.trials,
                   "success_rate": r.success_rate, "overload_rate": r.overload_rate}
@@ -94,21 +101,26 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--angles", default="1,2,3", help="tilt magnitudes θ > 0 [°] (default 1,2,3)")
     parser.add_argument("--directions", type=int, default=8, help="evenly spaced tilt directions (default 8)")
     parser.add_argument("--trials", type=int, default=2, help="seeded offsets per (direction, θ) (default 2)")
+    parser.add_argument("--task", action="append", default=[], metavar="FIELD=VALUE",
+                        help="a TaskConfig field the policies meet changed (repeatable, as vcskill evaluate --task)")
+    parser.add_argument("--suffix", default="", help="appended to the output names: directions<SUFFIX>.md")
     args = parser.parse_args(argv)
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     angles = [float(a) for a in args.angles.split(",")]
     if not all(a > 0 for a in angles):
         parser.error("--angles: tilt magnitudes > 0 (0° has no direction)")
-    rows = [row for m in methods for row in method_rows(args.out / "runs", m, angles, args.directions, args.trials)]
+    rows = [row for m in methods
+            for row in method_rows(args.out / "runs", m, angles, args.directions, args.trials, args.task)]
     if not rows:
         raise SystemExit(f"no policy under {args.out}/runs/{{{args.methods}}}/seed-*/run/")
     methods = [m for m in methods if any(r["method"] == m for r in rows)]
     text = markdown(rows, methods, angles)
     print(text)
-    atomic_write_text(args.out / "directions.md", text)
-    write_csv(args.out / "directions.csv", rows)
-    plot(rows, methods, angles, args.out / "directions.png")
-    print(f"wrote {args.out}/directions.{{md,csv,png}}")
+    name = f"directions{args.suffix}"
+    atomic_write_text(args.out / f"{name}.md", text)
+    write_csv(args.out / f"{name}.csv", rows)
+    plot(rows, methods, angles, args.out / f"{name}.png")
+    print(f"wrote {args.out}/{name}.{{md,csv,png}}")
     return 0
 
 

@@ -137,8 +137,7 @@ def test_a_config_of_the_flat_form_names_the_new_place_of_each_field():
 
 def test_a_policy_saved_with_the_flat_config_loads_as_the_same_recipe():
     """Policies and runs saved before issue 19 carry the flat form (tests/data: written by commit
-    7a1b3b1); upgraded, each is today's preset without the plateau freeze and the stall escape (which came
-    later: an old config's task without the field loads with it off, as it ran), and a
+    7a1b3b1); upgraded, each is today's preset without the plateau freeze (which came later), and a
     run without evaluations keeps neither the freeze nor the best policy (they never acted without
     evaluations)."""
     import json
@@ -150,7 +149,7 @@ def test_a_policy_saved_with_the_flat_config_loads_as_the_same_recipe():
     upgraded = {name: TrainConfig.from_dict(upgrade_flat(values)) for name, values in saved.items()}
     assert upgraded["default-eval5"] == TrainConfig.from_dict({"run": {"plateau_patience": 0}})
     assert upgraded["paper"] == TrainConfig.from_preset("paper-learner")
-    assert upgraded["full-range"] == TrainConfig.from_preset("full-range", {"task": {"stall_escape_after": 0}})
+    assert upgraded["full-range"] == TrainConfig.from_preset("full-range")
     assert upgraded["default"] == TrainConfig.from_dict(
         {"run": {"eval_every": 0, "freeze_actor": False, "keep_best_policy": False, "plateau_patience": 0}})
 

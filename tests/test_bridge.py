@@ -41,7 +41,6 @@ from vcskill.bridge.protocol import (
 from vcskill.bridge.server import SimServer
 from vcskill.cli import serve_sim as commands
 from vcskill.env import PegInHoleEnv
-from vcskill.safety import DEFAULT_ESCAPE_AFTER
 from vcskill.task import ConfigError, TaskConfig, denormalize_action
 
 TOKEN = "correct-horse-battery-staple"
@@ -703,15 +702,16 @@ def test_non_loopback_binding_requires_a_token():
     assert not is_loopback("0.0.0.0") and not is_loopback("") and not is_loopback("192.168.1.10")
 
 
-def test_serve_sim_runs_the_default_presets_stall_escape_unless_told_otherwise(tmp_path):
+def test_serve_sim_runs_the_stall_escape_its_task_or_flag_says(tmp_path):
     parser = argparse.ArgumentParser()
     commands.add_arguments(parser)
     served = lambda *argv: commands.served_task(parser.parse_args(list(argv))).stall_escape_after  # noqa: E731
-    cell = tmp_path / "cell.toml"
+    cell, escaping = tmp_path / "cell.toml", tmp_path / "escaping.toml"
     cell.write_text("friction = 0.6\n")
-    assert served() == TrainConfig.from_preset("default").task.stall_escape_after == DEFAULT_ESCAPE_AFTER
-    assert served("--task", str(cell)) == 0  # a cell file without the field: TaskConfig's default
-    assert served("--task", str(cell), "--stall-escape-after", "5") == 5 and served("--stall-escape-after", "0") == 0
+    escaping.write_text("[task]\nstall_escape_after = 4\n")
+    assert served() == served("--task", str(cell)) == TrainConfig.from_preset("default").task.stall_escape_after == 0
+    assert served("--task", str(escaping)) == 4 and served("--task", str(escaping), "--stall-escape-after", "0") == 0
+    assert served("--stall-escape-after", "3") == TrainConfig.from_preset("cell").task.stall_escape_after == 3
     with pytest.raises(ConfigError, match="stall_escape_after"):
         served("--stall-escape-after", "-1")
 
@@ -827,13 +827,12 @@ def test_serve_sim_command_end_to_end():
 
 
 def test_vcskill_train_runs_end_to_end_through_the_bridge(tmp_path):
-    """`vcskill train --robot` learns over a real socket; the remote run's log equals an in-process run's. The
-    simulated robot runs the default preset's stall escape, as `vcskill serve-sim` does without --task."""
+    """`vcskill train --robot` learns over a real socket; the remote run's log equals an in-process run's."""
     import csv
 
     from vcskill.cli import main
 
-    with SimServer(port=0, task=TaskConfig(stall_escape_after=DEFAULT_ESCAPE_AFTER)) as server:
+    with SimServer(port=0) as server:
         url = f"tcp://{server.address[0]}:{server.address[1]}"
         args = ["train", "--method", "ddpg", "--episodes", "3", "--seed", "4", "--no-tensorboard", "--quiet"]
         assert main([*args, "--robot", url, "--out", str(tmp_path / "remote")]) == 0

@@ -69,7 +69,6 @@ def test_paper_preset_turns_every_new_mechanism_off():
     assert paper.learner.actor_noise_scale == 1.0 and paper.learner.noise_sigma == 0.2
     assert paper.guide.planner == "paper" and paper.guide.eta == "constant" and paper.guide.episodes == 10
     assert not paper.run.freeze_actor and not paper.run.keep_best_policy
-    assert paper.task.stall_escape_after == 0 and TrainConfig.from_preset("default").task.stall_escape_after == 3
     default = TrainConfig()
     assert default.cloning.weight == 0.4 and default.learner.symmetric_actor and default.cloning.self_imitation
     assert default.learner.actor_noise_scale * default.learner.noise_sigma == pytest.approx(0.1)

@@ -46,9 +46,6 @@ def overridden(info: dict) -> bool:
 
 
 # --- the stall escape (beyond the paper; TaskConfig.stall_escape_after) ---------------------------
-DEFAULT_ESCAPE_AFTER = 3
-"""Stalled steps before the escape pushes in the presets that run it (all but the paper's; TaskConfig's own
-default is 0, the paper's controller)."""
 ESCAPE_STEPS = 5
 """Steps the stall escape pushes once it has detected a stall."""
 ESCAPE_STIFFNESS = (1000.0, 2000.0, 5.0)

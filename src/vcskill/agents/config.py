@@ -28,7 +28,6 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from vcskill.safety import DEFAULT_ESCAPE_AFTER
 from vcskill.task import ConfigError, TaskConfig
 
 #: method name -> (base algorithm, acceleration mechanism or None)
@@ -378,12 +377,7 @@ def merge_changes(base: dict, changes: dict) -> dict:
     return merged
 
 
-# The controller's answer to a stall, beside LPPR's to an overload (docs/task.md, "The stall escape"):
-# a deterministic policy that stops pushing inside the hole holds that state to the time-out.
-_STALL_ESCAPE = {"task": {"stall_escape_after": DEFAULT_ESCAPE_AFTER}}
-
-_PAPER_LEARNER = {"task": {"stall_escape_after": 0},  # explicit: a sweep's variant is merged over the default
-                  "learner": {"actor_noise_scale": 1.0, "symmetric_actor": False},
+_PAPER_LEARNER = {"learner": {"actor_noise_scale": 1.0, "symmetric_actor": False},
                   "cloning": {"weight": 0.0, "self_imitation": False},
                   "guide": {"eta": "constant"},
                   "run": {"freeze_actor": False, "keep_best_policy": False, "plateau_patience": 0}}
@@ -392,24 +386,22 @@ _PAPER_LEARNER = {"task": {"stall_escape_after": 0},  # explicit: a sweep's vari
 # inside, where the hole's own axis rules) and slid over to the opening when it missed it (the search
 # guide); the tilt and the tip position let the actor learn both; the sensor is tared as a cell does; the
 # stall escape pushes a peg its policy stopped pushing inside the hole.
-_CELL = {"task": {"observe_tilt": True, "observe_position": True, "tare_sensor": True, **_STALL_ESCAPE["task"]},
+_CELL = {"task": {"observe_tilt": True, "observe_position": True, "tare_sensor": True, "stall_escape_after": 3},
          "guide": {"upright_above_deg": 0.5, "upright_until_depth_mm": 6.0, "search": True, "episodes": 20},
          "cloning": {"self_imitation": False, "guide_share": 0.5, "weight": 1.0},
          "run": {"plateau_patience": 2}}
 
 #: preset name -> the TrainConfig fields it sets over the defaults (a nested mapping, as in TOML).
-#: TrainConfig() is the default recipe without the stall escape (TaskConfig's default, the paper's controller).
 PRESETS: dict[str, dict] = {
-    "default": _STALL_ESCAPE,
+    "default": {},
     "paper": merge_changes(_PAPER_LEARNER, {"guide": {"planner": "paper"}}),
     "paper-learner": _PAPER_LEARNER,
     # beyond the paper: a user's real ±9° uncertainty (docs/agents.md, "Full range")
     # (no plateau freeze: its learners sit at 0.8-0.9 for 20-50 episodes before they reach 1.0)
-    "full-range": merge_changes(_STALL_ESCAPE, {
-        "task": {"train_angle_range_deg": 9.0, "observe_tilt": True},
-        "guide": {"upright_above_deg": 3.0, "eta": "optimistic"},
-        "cloning": {"self_imitation": False, "guide_share": 0.25, "weight": 0.6},
-        "run": {"plateau_patience": 0}}),
+    "full-range": {"task": {"train_angle_range_deg": 9.0, "observe_tilt": True},
+                   "guide": {"upright_above_deg": 3.0, "eta": "optimistic"},
+                   "cloning": {"self_imitation": False, "guide_share": 0.25, "weight": 0.6},
+                   "run": {"plateau_patience": 0}},
     # beyond the paper: learn on the user's cell — dry friction, a tight or loose hole, a hole that is
     # off (issue 20; docs/search.md, "Learning on the user's cell")
     "cell": _CELL,
@@ -425,8 +417,7 @@ PRESET_HELP: dict[str, str] = {
     "default": "the measured recipe. Departs from the paper in: cloning of the guide's steps and own successes "
                "(weight 0.4), symmetric actor, actor noise 0.1, the exploration planner (docs/planning.md), η "
                "estimated online, the actor frozen once learned or once it plateaus, the best evaluated policy "
-               "delivered, the stall escape (the controller pushes once the peg has not sunk for 3 steps inside "
-               "the hole)",
+               "delivered",
     "paper": "the paper's literal Algorithm 1: DDPG with σ 0.2, the bare one-step iLQG on the cost of eq. (10, 11) "
              "on the paper's KLMF (η 0.99) for I = 10 episodes, no cloning, the last policy. Departs from the "
              "paper in nothing we know of",

@@ -34,7 +34,6 @@ from pathlib import Path
 from vcskill.bridge.protocol import DEFAULT_PORT, DEFAULT_WATCHDOG_S, MAX_MESSAGE_BYTES, TOKEN_ENV_VAR
 from vcskill.env import ON_OVERLOAD_MODES
 from vcskill.errors import UsageError
-from vcskill.safety import DEFAULT_ESCAPE_AFTER
 from vcskill.task import TaskConfig
 
 
@@ -64,8 +63,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="TOML file of TaskConfig fields (geometry, limits, friction ...); default: the paper's")
     parser.add_argument("--stall-escape-after", type=int, default=None, metavar="N",
                         help="the robot's stall escape: push after N stalled steps inside the hole, 0 off "
-                             f"(default: --task's value, {DEFAULT_ESCAPE_AFTER} without --task, as the learner's "
-                             "default preset)")
+                             "(default: --task's value, 0 without --task; --preset cell and robust learners "
+                             "expect 3)")
     parser.add_argument("--env", metavar="ID", default=None,
                         help="serve a registered vcskill env's cell (e.g. vcskill/PegInHole3D-v0: six DOFs), "
                              "over --task")
@@ -88,12 +87,11 @@ def load_task(path: Path | None) -> TaskConfig:
 
 
 def served_task(args: argparse.Namespace) -> TaskConfig:
-    """The simulated robot's task: --task (default: the paper's cell), its stall escape from
-    --stall-escape-after (default: the file's, or the default preset's without a file), --env's DOFs."""
+    """The simulated robot's task: --task (default: the paper's cell), its stall escape replaced by
+    --stall-escape-after when given, the DOFs of --env."""
     task = load_task(args.task)
-    escape = args.stall_escape_after if args.stall_escape_after is not None else (
-        task.stall_escape_after if args.task is not None else DEFAULT_ESCAPE_AFTER)
-    task = dataclasses.replace(task, stall_escape_after=escape)  # a negative N: ConfigError, a UsageError
+    if args.stall_escape_after is not None:  # a negative N: ConfigError, a UsageError
+        task = dataclasses.replace(task, stall_escape_after=args.stall_escape_after)
     if getattr(args, "env", None):
         from vcskill.registration import env_task
 
