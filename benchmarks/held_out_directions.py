@@ -30,7 +30,7 @@ from vcskill.files import atomic_write_text
 
 
 def method_rows(runs: Path, method: str, angles: list[float], directions: int, trials: int,
-                task_specs: list[str] = ()) -> list[dict]:
+                task_specs: list[str] | None = None) -> list[dict]:
     """One row per (seed, φ, θ) of the method's delivered policies, on their task with ``task_specs``."""
     rows = []
     def seed_of(path: Path) -> int:  # OUT/runs/METHOD/seed-N/run/policy.zip -> N
@@ -39,7 +39,7 @@ def method_rows(runs: Path, method: str, angles: list[float], directions: int, t
     for run in sorted((runs / method).glob("seed-*/run/policy.zip"), key=seed_of):
         seed = seed_of(run)
         policy = load_policy(run)
-        task = evaluation_task(policy.config.task, None, list(task_specs))
+        task = evaluation_task(policy.config.task, None, task_specs or [])
         results = evaluate_directions(policy.act, task, angles, directions, trials,
                                       seed=TABLE2_SEED_OFFSET + seed + 1)
         rows += [{"method": method, "seed": seed, "direction_deg": d, "angle_deg": a, "trials": r.trials,

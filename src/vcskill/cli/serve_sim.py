@@ -90,8 +90,9 @@ def served_task(args: argparse.Namespace) -> TaskConfig:
     """The simulated robot's task: --task (default: the paper's cell), its stall escape replaced by
     --stall-escape-after when given, the DOFs of --env."""
     task = load_task(args.task)
-    if args.stall_escape_after is not None:  # a negative N: ConfigError, a UsageError
-        task = dataclasses.replace(task, stall_escape_after=args.stall_escape_after)
+    escape = getattr(args, "stall_escape_after", None)
+    if escape is not None:  # a negative N: ConfigError, a UsageError
+        task = dataclasses.replace(task, stall_escape_after=escape)
     if getattr(args, "env", None):
         from vcskill.registration import env_task
 
