@@ -58,8 +58,8 @@ def pooled(rows: list[dict], method: str, angles: list[float]) -> tuple[list[flo
     return directions, grid
 
 
-def markdown(rows: list[dict], methods: list[str], angles: list[float]) -> str:
-    lines = []
+def markdown(rows: list[dict], methods: list[str], angles: list[float], task_specs: list[str] | None = None) -> str:
+    lines = [f"Deployed with --task {' --task '.join(task_specs)}.", ""] if task_specs else []
     for method in methods:
         directions, grid = pooled(rows, method, angles)
         seeds = len({r["seed"] for r in rows if r["method"] == method})
@@ -114,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     if not rows:
         raise SystemExit(f"no policy under {args.out}/runs/{{{args.methods}}}/seed-*/run/")
     methods = [m for m in methods if any(r["method"] == m for r in rows)]
-    text = markdown(rows, methods, angles)
+    text = markdown(rows, methods, angles, args.task)
     print(text)
     name = f"directions{args.suffix}"
     atomic_write_text(args.out / f"{name}.md", text)

@@ -849,12 +849,14 @@ def test_the_client_warns_when_the_robot_runs_another_stall_escape_than_the_lear
     they differ, and is silent when they agree."""
     import warnings
 
-    with SimServer(port=0) as server:  # SimServer's task: TaskConfig's default, no escape
-        with pytest.warns(UserWarning, match=r"stall_escape_after = 3, the robot at .* runs 0"):
-            RemotePegInHoleEnv(server.url, task=TaskConfig(stall_escape_after=3)).close()
-        with warnings.catch_warnings():
-            warnings.filterwarnings("error", message=".*stall_escape_after", category=UserWarning)
-            RemotePegInHoleEnv(server.url, task=TaskConfig()).close()
+    for robot in (0, 3):
+        with SimServer(port=0, task=TaskConfig(stall_escape_after=robot)) as server:
+            learner = 3 - robot
+            with pytest.warns(UserWarning, match=rf"stall_escape_after = {learner}, the robot at .* runs {robot}"):
+                RemotePegInHoleEnv(server.url, task=TaskConfig(stall_escape_after=learner)).close()
+            with warnings.catch_warnings():
+                warnings.filterwarnings("error", message=".*stall_escape_after", category=UserWarning)
+                RemotePegInHoleEnv(server.url, task=TaskConfig(stall_escape_after=robot)).close()
 
 
 def test_vcskill_train_with_the_cell_preset_runs_through_the_bridge(tmp_path):
