@@ -405,7 +405,7 @@ class PegInHoleEnv(gym.Env):
             event["inside_after_one"] = not bool(is_overload(wrench, t).any())
 
         overload = bool(is_overload(wrench, t).any()) and sim_error is None
-        self._escape.observe(obs[t.xi_index] * t.hole_depth_mm, -obs[t.dy_index] * 1e3, lppr_active, overload)
+        self._escape.observe_observation(obs, t, lppr_active, overload)
         success = obs[t.xi_index] > t.success_depth_fraction and not overload
         out = self._out_of_workspace() and sim_error is None
         terms = reward_terms(obs[t.dy_index], wrench, physical[n:], t)  # eq. (10)

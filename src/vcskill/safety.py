@@ -91,6 +91,10 @@ class StallEscape:
         self.pushed = True
         return self.push.copy()
 
+    def observe_observation(self, obs: np.ndarray, task, lppr_active: bool, overload: bool) -> None:
+        """``observe`` read from observation (8) of ``task`` (a TaskConfig): depth ξ × hole depth, sinking −Δy."""
+        self.observe(obs[task.xi_index] * task.hole_depth_mm, -obs[task.dy_index] * 1e3, lppr_active, overload)
+
     def observe(self, depth_mm: float, sank_mm: float, lppr_active: bool, overload: bool) -> None:
         """After a step: the tip's depth in the hole, how far the pose sank along the insertion axis, and
         whether LPPR acted in it or it ended overloaded."""

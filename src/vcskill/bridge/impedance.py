@@ -177,7 +177,7 @@ class ImpedanceBackend:
         self._steps += 1
         obs = self._observation(state, before)
         overload = bool(is_overload(state.wrench, t).any())
-        self._escape.observe(obs[t.xi_index] * t.hole_depth_mm, -obs[t.dy_index] * 1e3, lppr_active, overload)
+        self._escape.observe_observation(obs, t, lppr_active, overload)
         success = bool(obs[t.xi_index] > t.success_depth_fraction and not overload)
         out = self._out_of_workspace(state.pose)
         terms = reward_terms(obs[t.dy_index], state.wrench, action[n:], t)  # eq. (10)
