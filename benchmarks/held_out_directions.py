@@ -23,6 +23,7 @@ import numpy as np
 from vcskill.agents.evaluation import evaluate_directions
 from vcskill.agents.policy import load_policy
 from vcskill.cli.evaluate import evaluation_task
+from vcskill.errors import UsageError
 from vcskill.experiments.learning import METHOD_LABELS
 from vcskill.experiments.robustness import TABLE2_SEED_OFFSET
 from vcskill.experiments.table1 import write_csv
@@ -109,8 +110,11 @@ def main(argv: list[str] | None = None) -> int:
     angles = [float(a) for a in args.angles.split(",")]
     if not all(a > 0 for a in angles):
         parser.error("--angles: tilt magnitudes > 0 (0° has no direction)")
-    rows = [row for m in methods
-            for row in method_rows(args.out / "runs", m, angles, args.directions, args.trials, args.task)]
+    try:
+        rows = [row for m in methods
+                for row in method_rows(args.out / "runs", m, angles, args.directions, args.trials, args.task)]
+    except UsageError as exc:  # a bad --task: say which, not a traceback
+        parser.error(str(exc))
     if not rows:
         raise SystemExit(f"no policy under {args.out}/runs/{{{args.methods}}}/seed-*/run/")
     methods = [m for m in methods if any(r["method"] == m for r in rows)]
