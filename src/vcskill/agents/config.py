@@ -386,9 +386,13 @@ _PAPER_LEARNER = {"learner": {"actor_noise_scale": 1.0, "symmetric_actor": False
 # inside, where the hole's own axis rules) and slid over to the opening when it missed it (the search
 # guide); the tilt and the tip position let the actor learn both; the sensor is tared as a cell does; the
 # stall escape pushes a peg its policy stopped pushing inside the hole.
+# (session 13: 5 guided episodes, actor learning rate 1e-3 and cloning weight 2.0 in place of 20, 3e-4 and
+# 1.0 — the actor learns the search from the DAgger labels of its own states, so it must act early and
+# fit them fast; docs/search.md, "Learning on the user's cell")
 _CELL = {"task": {"observe_tilt": True, "observe_position": True, "tare_sensor": True, "stall_escape_after": 3},
-         "guide": {"upright_above_deg": 0.5, "upright_until_depth_mm": 6.0, "search": True, "episodes": 20},
-         "cloning": {"self_imitation": False, "guide_share": 0.5, "weight": 1.0},
+         "learner": {"actor_learning_rate": 1e-3},
+         "guide": {"upright_above_deg": 0.5, "upright_until_depth_mm": 6.0, "search": True, "episodes": 5},
+         "cloning": {"self_imitation": False, "guide_share": 0.5, "weight": 2.0},
          "run": {"plateau_patience": 2}}
 
 #: preset name -> the TrainConfig fields it sets over the defaults (a nested mapping, as in TOML).
@@ -428,8 +432,9 @@ PRESET_HELP: dict[str, str] = {
                   "(cloning weight 0.6, share 0.25, no self-imitation), the guide's online η capped at the constant",
     "cell": "(planar) the default for learning on a cell other than ours (dry friction, tight clearance, a hole that "
             "is off). Departs from the paper as the default, and: the measured tilt and the lateral tip position as "
-            "inputs, an upright guide (above 0.5°, down to 6 mm) and the search guide before the MPC for I = 20 "
-            "episodes with DAgger labels (cloning weight 1.0, share 0.5, no self-imitation), the sensor tared at "
+            "inputs, an upright guide (above 0.5°, down to 6 mm) and the search guide before the MPC for I = 5 "
+            "episodes with DAgger labels (cloning weight 2.0, share 0.5, no self-imitation), the actor's learning "
+            "rate 1e-3, the sensor tared at "
             "every fresh start, the plateau freeze (patience 2), the stall escape (the controller pushes once the peg "
             "has not sunk for 3 steps inside the hole)",
     "robust": "the cell preset trained on cells drawn per episode: friction U(0.1, 0.8), clearance U(0.02, 0.5) mm, "
