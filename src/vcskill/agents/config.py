@@ -411,9 +411,12 @@ PRESETS: dict[str, dict] = {
     "cell": _CELL,
     # beyond the paper: one skill for cells it never met — the cell recipe trained on cells drawn per
     # episode over the robustness suite's ranges (issue 20; docs/search.md, "The robust preset")
+    # (it keeps the cell recipe of session 12 — 20 guided episodes, actor rate 3e-4, cloning weight 1.0: with
+    # session 13's it learns its own cells 3x faster and freezes sooner, and transfers worse; docs/search.md)
     "robust": merge_changes(_CELL, {"task": {
         "hole_offset_range_mm": 2.0, "stiffness_error": 0.3, "hole_axis_deg": 1.0,
-        "randomize": {"friction": [0.1, 0.8], "hole_width_mm": [23.02, 23.5], "force_noise_N": [0.0, 1.0]}}}),
+        "randomize": {"friction": [0.1, 0.8], "hole_width_mm": [23.02, 23.5], "force_noise_N": [0.0, 1.0]}},
+        "learner": {"actor_learning_rate": 3e-4}, "guide": {"episodes": 20}, "cloning": {"weight": 1.0}}),
 }
 
 #: preset name -> one line for --help: what it is and where it departs from the paper.
