@@ -63,6 +63,18 @@ def test_demo_buffer_holds_exactly_the_stored_mpc_steps(tmp_path, on_overload):
     assert all((o.tobytes(), a.tobytes()) in rows for o, a in demo_rows)
 
 
+def test_robust_preset_is_the_cell_preset_on_drawn_cells_with_the_slower_learner():
+    """The robust preset shares the cell preset's inputs, guides and escape; it differs in the task's ranges
+    and in the learner of session 12 it keeps (docs/search.md, "Not in the robust preset")."""
+    cell, robust = TrainConfig.from_preset("cell"), TrainConfig.from_preset("robust")
+    assert (cell.guide.episodes, cell.learner.actor_learning_rate, cell.cloning.weight) == (5, 1e-3, 2.0)
+    assert (robust.guide.episodes, robust.learner.actor_learning_rate, robust.cloning.weight) == (20, 3e-4, 1.0)
+    slower = cell.updated({"learner": {"actor_learning_rate": 3e-4}, "guide": {"episodes": 20},
+                           "cloning": {"weight": 1.0}})
+    assert robust.replace(task=slower.task) == slower
+    assert robust.task.randomize and not cell.task.randomize
+
+
 def test_paper_preset_turns_every_new_mechanism_off():
     paper = TrainConfig.from_preset("paper")
     assert paper.cloning.weight == 0 and not paper.learner.symmetric_actor and not paper.cloning.self_imitation

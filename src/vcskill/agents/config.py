@@ -440,8 +440,10 @@ PRESET_HELP: dict[str, str] = {
             "rate 1e-3, the sensor tared at "
             "every fresh start, the plateau freeze (patience 2), the stall escape (the controller pushes once the peg "
             "has not sunk for 3 steps inside the hole)",
-    "robust": "the cell preset trained on cells drawn per episode: friction U(0.1, 0.8), clearance U(0.02, 0.5) mm, "
-              "force noise U(0, 1) N, hole offsets ±2 mm, stiffness error ±30 %, hole axis ±1°",
+    "robust": "the cell preset's inputs, guides and escape with its session-12 learner (I = 20 guided episodes, "
+              "actor rate 3e-4, cloning weight 1.0), trained on cells drawn per episode: friction U(0.1, 0.8), "
+              "clearance U(0.02, 0.5) mm, force noise U(0, 1) N, hole offsets ±2 mm, stiffness error ±30 %, hole "
+              "axis ±1°",
 }
 
 

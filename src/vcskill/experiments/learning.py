@@ -40,7 +40,7 @@ METHOD_LABELS = {
     "mge-noise-0.2": "DDPG-MGE, actor σ 0.2",
     "mge-no-freeze": "DDPG-MGE − actor freeze",
     "mge-full": "DDPG-MGE, full-range preset (±9°, tilt input, upright guide)",
-    "mge-robust": "DDPG-MGE, robust preset (the cell recipe on per-episode cells)",
+    "mge-robust": "DDPG-MGE, robust preset (the cell inputs and guides on per-episode cells)",
     "mge-cell": "DDPG-MGE, cell preset (tilt and position input, upright and search guides)",
     "ddpg-cell": "DDPG, cell preset (its inputs, tare and plateau freeze; no self-imitation)",
     "td3-cell": "TD3, cell preset (its inputs, tare and plateau freeze; no self-imitation)",
