@@ -39,7 +39,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="deterministic evaluation every N episodes (default 5; the actor freeze and the "
                              "best-policy delivery act on it, so 0 needs both off in a --config [run] table)")
     parser.add_argument("--checkpoint-every", type=int, metavar="K", help="checkpoint every K episodes (default 10)")
-    parser.add_argument("--mge-episodes", type=int, metavar="I", help="episodes driven by the guide (MGE; default: the preset's — 10, cell 5, robust 20)")
+    parser.add_argument("--mge-episodes", type=int, metavar="I",
+                        help="episodes driven by the guide (MGE; default: the preset's — 10, cell 5, robust 20)")
     parser.add_argument("--robot", metavar="tcp://HOST:PORT",
                         help="train on a robot behind the socket bridge (e.g. `vcskill serve-sim`), not in-process")
     parser.add_argument("--token", help="the robot's access token (default: $VCSKILL_ROBOT_TOKEN; never saved)")
