@@ -389,11 +389,13 @@ _PAPER_LEARNER = {"learner": {"actor_noise_scale": 1.0, "symmetric_actor": False
 # (session 13: 5 guided episodes, actor learning rate 1e-3 and cloning weight 2.0 in place of 20, 3e-4 and
 # 1.0 — the actor learns the search from the DAgger labels of its own states, so it must act early and
 # fit them fast; docs/search.md, "Learning on the user's cell")
+# (session 14: plateau patience 4 in place of 2 — the faster learner dips below its best for two or three
+# evaluations on its way to 1.0, and patience 2 froze it at 0.9; docs/search.md, "Session 14")
 _CELL = {"task": {"observe_tilt": True, "observe_position": True, "tare_sensor": True, "stall_escape_after": 3},
          "learner": {"actor_learning_rate": 1e-3},
          "guide": {"upright_above_deg": 0.5, "upright_until_depth_mm": 6.0, "search": True, "episodes": 5},
          "cloning": {"self_imitation": False, "guide_share": 0.5, "weight": 2.0},
-         "run": {"plateau_patience": 2}}
+         "run": {"plateau_patience": 4}}
 
 #: preset name -> the TrainConfig fields it sets over the defaults (a nested mapping, as in TOML).
 PRESETS: dict[str, dict] = {
@@ -411,12 +413,14 @@ PRESETS: dict[str, dict] = {
     "cell": _CELL,
     # beyond the paper: one skill for cells it never met — the cell recipe trained on cells drawn per
     # episode over the robustness suite's ranges (issue 20; docs/search.md, "The robust preset")
-    # (it keeps the cell recipe of session 12 — 20 guided episodes, actor rate 3e-4, cloning weight 1.0: with
-    # session 13's it learns its own cells 3x faster and freezes sooner, and transfers worse; docs/search.md)
+    # (it keeps the cell recipe of session 12 — 20 guided episodes, actor rate 3e-4, cloning weight 1.0,
+    # plateau patience 2: with session 13's it learns its own cells 3x faster and freezes sooner, and
+    # transfers worse; docs/search.md)
     "robust": merge_changes(_CELL, {"task": {
         "hole_offset_range_mm": 2.0, "stiffness_error": 0.3, "hole_axis_deg": 1.0,
         "randomize": {"friction": [0.1, 0.8], "hole_width_mm": [23.02, 23.5], "force_noise_N": [0.0, 1.0]}},
-        "learner": {"actor_learning_rate": 3e-4}, "guide": {"episodes": 20}, "cloning": {"weight": 1.0}}),
+        "learner": {"actor_learning_rate": 3e-4}, "guide": {"episodes": 20}, "cloning": {"weight": 1.0},
+        "run": {"plateau_patience": 2}}),
 }
 
 #: preset name -> one line for --help: what it is and where it departs from the paper.
@@ -438,10 +442,11 @@ PRESET_HELP: dict[str, str] = {
             "inputs, an upright guide (above 0.5°, down to 6 mm) and the search guide before the MPC for I = 5 "
             "episodes with DAgger labels (cloning weight 2.0, share 0.5, no self-imitation), the actor's learning "
             "rate 1e-3, the sensor tared at "
-            "every fresh start, the plateau freeze (patience 2), the stall escape (the controller pushes once the peg "
+            "every fresh start, the plateau freeze (patience 4), the stall escape (the controller pushes once the peg "
             "has not sunk for 3 steps inside the hole)",
     "robust": "the cell preset's inputs, guides and escape with its session-12 learner (I = 20 guided episodes, "
-              "actor rate 3e-4, cloning weight 1.0), trained on cells drawn per episode: friction U(0.1, 0.8), "
+              "actor rate 3e-4, cloning weight 1.0, plateau patience 2), trained on cells drawn per episode: "
+              "friction U(0.1, 0.8), "
               "clearance U(0.02, 0.5) mm, force noise U(0, 1) N, hole offsets ±2 mm, stiffness error ±30 %, hole "
               "axis ±1°",
 }
