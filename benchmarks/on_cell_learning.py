@@ -11,11 +11,19 @@ OUT/runs/<cell>/<method>/seed-N, so an interrupted study resumes. Prints and wri
 
     python benchmarks/on_cell_learning.py --cells "clearance 0.02 mm,friction 0.6" --methods mge,mge-robust \
         --seeds 0,1,2 --workers 2 --out results/on-cell
+
+Tuning cells that are not in the suite come from --cells-file (a TOML table per cell: TaskConfig fields
+over the nominal cell), and a recipe change to try from --overrides (TrainConfig fields, as in a --config
+file, over every method's recipe); one row of the tuning in docs/search.md, "Session 14":
+
+    python benchmarks/on_cell_learning.py --cells-file benchmarks/tuning/cells.toml --cells hard,mid \
+        --methods mge-cell --overrides benchmarks/tuning/guided-10.toml --seeds 300,301,302 --out results/tune-i10
 """
 
 from __future__ import annotations
 
 import argparse
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -31,12 +39,42 @@ def slug(name: str) -> str:
     return "".join(c if c.isalnum() or c in ".-" else "-" for c in name).strip("-")
 
 
-def jobs_for(cells: dict[str, dict], methods: list[str], seeds: list[int], episodes: int) -> list[Job]:
+def jobs_for(cells: dict[str, dict], methods: list[str], seeds: list[int], episodes: int,
+             overrides: dict | None = None) -> list[Job]:
+    extra = {"overrides": overrides} if overrides else {}  # no key without overrides: cached runs stay valid
     return [Job(f"{slug(cell)}/{method}/seed-{seed}", "vcskill.experiments.learning:training_job",
                 {"method": method, "seed": seed, "episodes": episodes, "eval_every": 5,
-                 "angles": list(ROBUSTNESS_ANGLES), "cell": changes},
+                 "angles": list(ROBUSTNESS_ANGLES), "cell": changes, **extra},
                 cost=120.0)
             for cell, changes in cells.items() for method in methods for seed in seeds]
+
+
+def read_toml(path: Path, what: str) -> dict:
+    try:
+        return tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as error:
+        raise SystemExit(f"on_cell_learning.py: {what} {path}: {error}") from None
+
+
+def choose_cells(spec: str, cells_file: Path | None) -> dict[str, dict]:
+    """The suite's cells named in ``spec`` (all when empty and no file), or with ``cells_file`` its cells
+    (``spec`` then picks among them); every cell is checked against TaskConfig, an unknown field named."""
+    from vcskill.experiments.cells import cell_task
+    from vcskill.task import ConfigError, TaskConfig
+
+    if cells_file is None:
+        return parse_cells(spec)
+    cells = read_toml(cells_file, "--cells-file")
+    names = [n.strip() for n in spec.split(",") if n.strip()] or list(cells)
+    unknown = [n for n in names if n not in cells]
+    if unknown:
+        raise SystemExit(f"on_cell_learning.py: no cell {unknown} in {cells_file}; it has {', '.join(cells)}")
+    for name in names:
+        try:
+            cell_task(TaskConfig(), cells[name])
+        except ConfigError as error:
+            raise SystemExit(f"on_cell_learning.py: cell {name!r} of {cells_file}: {error}") from None
+    return {n: cells[n] for n in names}
 
 
 def summarize(cell: str, method: str, results: list[dict]) -> dict:
@@ -65,18 +103,24 @@ def markdown(rows: list[dict]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--cells", default="", help="comma-separated cells of experiments.cells.CELLS (default all)")
+    parser.add_argument("--cells", default="", help="comma-separated cells of experiments.cells.CELLS, or of "
+                        "--cells-file (default: all of them)")
+    parser.add_argument("--cells-file", type=Path, help="TOML, a table per cell: TaskConfig fields over the "
+                        "nominal cell (tuning cells; default: the robustness suite)")
+    parser.add_argument("--overrides", type=Path, help="TOML: TrainConfig fields over every method's recipe "
+                        "(a change to try, as in a `vcskill train --config` file)")
     parser.add_argument("--methods", default="mge", help="comma-separated sweep methods (default mge)")
     parser.add_argument("--seeds", default="0,1,2", help="comma-separated evaluation seeds (default 0,1,2)")
     parser.add_argument("--episodes", type=int, default=110)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, default=Path("results/on-cell"))
     args = parser.parse_args(argv)
-    cells = parse_cells(args.cells)
+    cells = choose_cells(args.cells, args.cells_file)
+    overrides = read_toml(args.overrides, "--overrides") if args.overrides else {}
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     seeds = [int(s) for s in args.seeds.split(",")]
-    records = run_sweep(jobs_for(cells, methods, seeds, args.episodes), args.out / "runs", workers=args.workers,
-                        description="on-cell runs")
+    records = run_sweep(jobs_for(cells, methods, seeds, args.episodes, overrides), args.out / "runs",
+                        workers=args.workers, description="on-cell runs")
     rows = []
     for cell in cells:
         for method in methods:
