@@ -62,19 +62,17 @@ def choose_cells(spec: str, cells_file: Path | None) -> dict[str, dict]:
     from vcskill.experiments.cells import cell_task
     from vcskill.task import ConfigError, TaskConfig
 
-    if cells_file is None:
-        return parse_cells(spec)
-    cells = read_toml(cells_file, "--cells-file")
-    names = [n.strip() for n in spec.split(",") if n.strip()] or list(cells)
-    unknown = [n for n in names if n not in cells]
-    if unknown:
-        raise SystemExit(f"on_cell_learning.py: no cell {unknown} in {cells_file}; it has {', '.join(cells)}")
-    for name in names:
+    catalogue = None if cells_file is None else read_toml(cells_file, "--cells-file")
+    try:
+        cells = parse_cells(spec, catalogue)
+    except ValueError as error:
+        raise SystemExit(f"on_cell_learning.py: --cells: {error}") from None
+    for name, changes in cells.items():
         try:
-            cell_task(TaskConfig(), cells[name])
+            cell_task(TaskConfig(), changes)
         except ConfigError as error:
             raise SystemExit(f"on_cell_learning.py: cell {name!r} of {cells_file}: {error}") from None
-    return {n: cells[n] for n in names}
+    return cells
 
 
 def summarize(cell: str, method: str, results: list[dict]) -> dict:

@@ -396,6 +396,10 @@ _CELL = {"task": {"observe_tilt": True, "observe_position": True, "tare_sensor":
          "guide": {"upright_above_deg": 0.5, "upright_until_depth_mm": 6.0, "search": True, "episodes": 5},
          "cloning": {"self_imitation": False, "guide_share": 0.5, "weight": 2.0},
          "run": {"plateau_patience": 4}}
+# the cell preset's learner of session 12, which the robust preset keeps (with session 13's it learns its
+# own cells 3x faster and freezes sooner, and transfers worse; docs/search.md, "Not in the robust preset")
+_SESSION12_CELL_LEARNER = {"learner": {"actor_learning_rate": 3e-4}, "guide": {"episodes": 20},
+                           "cloning": {"weight": 1.0}, "run": {"plateau_patience": 2}}
 
 #: preset name -> the TrainConfig fields it sets over the defaults (a nested mapping, as in TOML).
 PRESETS: dict[str, dict] = {
@@ -413,14 +417,9 @@ PRESETS: dict[str, dict] = {
     "cell": _CELL,
     # beyond the paper: one skill for cells it never met — the cell recipe trained on cells drawn per
     # episode over the robustness suite's ranges (issue 20; docs/search.md, "The robust preset")
-    # (it keeps the cell recipe of session 12 — 20 guided episodes, actor rate 3e-4, cloning weight 1.0,
-    # plateau patience 2: with session 13's it learns its own cells 3x faster and freezes sooner, and
-    # transfers worse; docs/search.md)
-    "robust": merge_changes(_CELL, {"task": {
+    "robust": merge_changes(merge_changes(_CELL, _SESSION12_CELL_LEARNER), {"task": {
         "hole_offset_range_mm": 2.0, "stiffness_error": 0.3, "hole_axis_deg": 1.0,
-        "randomize": {"friction": [0.1, 0.8], "hole_width_mm": [23.02, 23.5], "force_noise_N": [0.0, 1.0]}},
-        "learner": {"actor_learning_rate": 3e-4}, "guide": {"episodes": 20}, "cloning": {"weight": 1.0},
-        "run": {"plateau_patience": 2}}),
+        "randomize": {"friction": [0.1, 0.8], "hole_width_mm": [23.02, 23.5], "force_noise_N": [0.0, 1.0]}}}),
 }
 
 #: preset name -> one line for --help: what it is and where it departs from the paper.
@@ -441,14 +440,12 @@ PRESET_HELP: dict[str, str] = {
             "is off). Departs from the paper as the default, and: the measured tilt and the lateral tip position as "
             "inputs, an upright guide (above 0.5°, down to 6 mm) and the search guide before the MPC for I = 5 "
             "episodes with DAgger labels (cloning weight 2.0, share 0.5, no self-imitation), the actor's learning "
-            "rate 1e-3, the sensor tared at "
-            "every fresh start, the plateau freeze (patience 4), the stall escape (the controller pushes once the peg "
-            "has not sunk for 3 steps inside the hole)",
+            "rate 1e-3, the sensor tared at every fresh start, the plateau freeze (patience 4), the stall escape "
+            "(the controller pushes once the peg has not sunk for 3 steps inside the hole)",
     "robust": "the cell preset's inputs, guides and escape with its session-12 learner (I = 20 guided episodes, "
               "actor rate 3e-4, cloning weight 1.0, plateau patience 2), trained on cells drawn per episode: "
-              "friction U(0.1, 0.8), "
-              "clearance U(0.02, 0.5) mm, force noise U(0, 1) N, hole offsets ±2 mm, stiffness error ±30 %, hole "
-              "axis ±1°",
+              "friction U(0.1, 0.8), clearance U(0.02, 0.5) mm, force noise U(0, 1) N, hole offsets ±2 mm, "
+              "stiffness error ±30 %, hole axis ±1°",
 }
 
 

@@ -59,15 +59,16 @@ def cell_task(base: TaskConfig, changes: dict) -> TaskConfig:
     return base.updated({**NOMINAL_CELL, **changes})
 
 
-def parse_cells(spec: str | None) -> dict[str, dict]:
-    """'friction 0.4,offset ±2 mm' -> those cells of CELLS (None or '' -> all)."""
+def parse_cells(spec: str | None, catalogue: dict[str, dict] | None = None) -> dict[str, dict]:
+    """'friction 0.4,offset ±2 mm' -> those cells of ``catalogue`` (default CELLS; None or '' -> all)."""
+    catalogue = CELLS if catalogue is None else catalogue
     if not spec:
-        return dict(CELLS)
+        return dict(catalogue)
     names = [n.strip() for n in spec.split(",") if n.strip()]
-    unknown = [n for n in names if n not in CELLS]
+    unknown = [n for n in names if n not in catalogue]
     if unknown:
-        raise ValueError(f"unknown cell(s) {unknown}; choose from {', '.join(CELLS)}")
-    return {n: CELLS[n] for n in names}
+        raise ValueError(f"unknown cell(s) {unknown}; choose from {', '.join(catalogue)}")
+    return {n: catalogue[n] for n in names}
 
 
 def cell_trials(controller, task: TaskConfig, trials: int, seed: int,
