@@ -69,6 +69,7 @@ def test_ray_backend_equals_the_process_pool(tmp_path):
     ("--methods", "mge,mge", "twice"),
     ("--angles", "9:0", "--angles"),
     ("--angles", "0,20", "--angles"),
+    ("--pairs", "0", "--pairs"),
 ])
 def test_bad_methods_or_angles_are_clear_errors(tmp_path, capsys, flag, value, message):
     assert main(["reproduce", "table2", flag, value, "--out", str(tmp_path)]) == 2

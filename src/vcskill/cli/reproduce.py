@@ -10,7 +10,7 @@
       initial angle, with the non-learned rows) and Fig. 5 (LPPR events of the MGE runs).
       Finished runs are cached under OUT/runs: an interrupted sweep resumes, a finished one is
       not recomputed. --quick: 2 runs × 6 episodes × (ddpg, mge), 200 Table I tuples.
-  vcskill reproduce robustness [--methods mge,ddpg,td3] [--cells NAME,...] [--runs 10] [--out DIR]
+  vcskill reproduce robustness [--methods mge,ddpg,td3] [--cells NAME,...] [--runs 10] [--pairs 1] [--out DIR]
       the methods' runs of the sweep in OUT/runs (trained first when missing) and the non-learned
       controllers evaluated on the cells of the robustness suite (friction, clearance, hole
       offset, sensor bias and noise, stiffness error, hole axis, compliance centre, and a combined
@@ -70,6 +70,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "vcskill/PegInHole3D-v0; use a separate --out); table1: collect there")
     parser.add_argument("--cells", default=None, metavar="NAMES",
                         help="robustness: comma-separated cells of the suite (default: all)")
+    parser.add_argument("--pairs", type=int, default=1, metavar="N",
+                        help="robustness: mirror pairs per angle, run and cell (default 1: 80 trials a cell over 10 "
+                             "runs, one failure moves a sign by 0.03; 5: 400)")
     parser.add_argument("--angles", default="0:9", help="table2: |e_w| in degrees, A:B[:STEP] or A,B,C (default 0:9)")
     parser.add_argument("--eval-every", type=int, default=5,
                         help="deterministic evaluation every N episodes during training (default 5; 0 also turns "
@@ -104,7 +107,7 @@ def parse_table2_angles(spec: str) -> list[float]:
 
 
 def _check(args: argparse.Namespace) -> None:
-    for name in ("runs", "episodes", "workers", "tuples"):
+    for name in ("runs", "episodes", "workers", "tuples", "pairs"):
         if getattr(args, name) < 1:
             raise UsageError(f"--{name}: must be at least 1, got {getattr(args, name)}")
     if args.tuples < 10:
@@ -286,12 +289,14 @@ def _robustness(args, methods: list[str], angles: list[float]) -> dict:
         method, seed = record["result"]["method"], int(record["result"]["seed"])
         jobs.append(Job(f"robustness/{key}", "vcskill.experiments.cells:robustness_job",
                         {"method": method, "policy": str(policy), "policy_sha256": digest, "cells": chosen,
-                         "trials": 1, "seed": CELL_SEED_OFFSET + seed}, cost=len(chosen)))
+                         "trials": args.pairs, "seed": CELL_SEED_OFFSET + seed},
+                        cost=len(chosen) * args.pairs))
     for name in BASELINES:
         slug = name.replace(" ", "-").replace("(", "").replace(")", "")
         jobs += [Job(f"robustness/baseline/{slug}/seed-{seed}", "vcskill.experiments.cells:robustness_job",
-                     {"method": name, "baseline": name, "cells": chosen, "trials": 1, "seed": CELL_SEED_OFFSET + seed},
-                     cost=0.3 * len(chosen)) for seed in range(args.runs)]
+                     {"method": name, "baseline": name, "cells": chosen, "trials": args.pairs,
+                      "seed": CELL_SEED_OFFSET + seed}, cost=0.3 * len(chosen) * args.pairs)
+                 for seed in range(args.runs)]
     records = run_sweep(jobs, root, workers=args.workers, ray_address=args.ray, description="robustness")
     results = [r["result"] for r in records.values() if r["status"] == "done"]
     failed = [k for k, r in records.items() if r["status"] != "done"]
