@@ -70,8 +70,9 @@ def test_robust_preset_is_the_cell_preset_on_drawn_cells_with_the_slower_learner
     assert (cell.guide.episodes, cell.learner.actor_learning_rate, cell.cloning.weight) == (5, 1e-3, 2.0)
     assert (robust.guide.episodes, robust.learner.actor_learning_rate, robust.cloning.weight) == (20, 3e-4, 1.0)
     assert (cell.run.plateau_patience, robust.run.plateau_patience) == (4, 2)
-    slower = cell.updated({"learner": {"actor_learning_rate": 3e-4}, "guide": {"episodes": 20},
-                           "cloning": {"weight": 1.0}, "run": {"plateau_patience": 2}})
+    assert (cell.learner.critic_learning_rate, robust.learner.critic_learning_rate) == (3e-4, 1e-4)
+    slower = cell.updated({"learner": {"actor_learning_rate": 3e-4, "critic_learning_rate": 1e-4},
+                           "guide": {"episodes": 20}, "cloning": {"weight": 1.0}, "run": {"plateau_patience": 2}})
     assert robust.replace(task=slower.task) == slower
     assert robust.task.randomize and not cell.task.randomize
 

@@ -391,14 +391,17 @@ _PAPER_LEARNER = {"learner": {"actor_noise_scale": 1.0, "symmetric_actor": False
 # fit them fast; docs/search.md, "Learning on the user's cell")
 # (session 14: plateau patience 4 in place of 2 — the faster learner dips below its best for two or three
 # evaluations on its way to 1.0, and patience 2 froze it at 0.9; docs/search.md, "Session 14")
+# (session 15: the critic's learning rate 3e-4 in place of the paper's 1e-4 — on the tuning cells the runs
+# reach 90 % 10 episodes sooner and stop short of it less often; docs/search.md, "Session 15")
 _CELL = {"task": {"observe_tilt": True, "observe_position": True, "tare_sensor": True, "stall_escape_after": 3},
-         "learner": {"actor_learning_rate": 1e-3},
+         "learner": {"actor_learning_rate": 1e-3, "critic_learning_rate": 3e-4},
          "guide": {"upright_above_deg": 0.5, "upright_until_depth_mm": 6.0, "search": True, "episodes": 5},
          "cloning": {"self_imitation": False, "guide_share": 0.5, "weight": 2.0},
          "run": {"plateau_patience": 4}}
 # the cell preset's learner of session 12, which the robust preset keeps (with session 13's it learns its
 # own cells 3x faster and freezes sooner, and transfers worse; docs/search.md, "Not in the robust preset")
-_SESSION12_CELL_LEARNER = {"learner": {"actor_learning_rate": 3e-4}, "guide": {"episodes": 20},
+_SESSION12_CELL_LEARNER = {"learner": {"actor_learning_rate": 3e-4, "critic_learning_rate": 1e-4},
+                           "guide": {"episodes": 20},
                            "cloning": {"weight": 1.0}, "run": {"plateau_patience": 2}}
 
 #: preset name -> the TrainConfig fields it sets over the defaults (a nested mapping, as in TOML).
@@ -439,13 +442,14 @@ PRESET_HELP: dict[str, str] = {
     "cell": "(planar) the default for learning on a cell other than ours (dry friction, tight clearance, a hole that "
             "is off). Departs from the paper as the default, and: the measured tilt and the lateral tip position as "
             "inputs, an upright guide (above 0.5°, down to 6 mm) and the search guide before the MPC for I = 5 "
-            "episodes with DAgger labels (cloning weight 2.0, share 0.5, no self-imitation), the actor's learning "
-            "rate 1e-3, the sensor tared at every fresh start, the plateau freeze (patience 4), the stall escape "
-            "(the controller pushes once the peg has not sunk for 3 steps inside the hole)",
+            "episodes with DAgger labels (cloning weight 2.0, share 0.5, no self-imitation), the actor's and the "
+            "critic's learning rates 1e-3 and 3e-4, the sensor tared at every fresh start, the plateau freeze "
+            "(patience 4), the stall escape (the controller pushes once the peg has not sunk for 3 steps inside the "
+            "hole)",
     "robust": "the cell preset's inputs, guides and escape with its session-12 learner (I = 20 guided episodes, "
-              "actor rate 3e-4, cloning weight 1.0, plateau patience 2), trained on cells drawn per episode: "
-              "friction U(0.1, 0.8), clearance U(0.02, 0.5) mm, force noise U(0, 1) N, hole offsets ±2 mm, "
-              "stiffness error ±30 %, hole axis ±1°",
+              "actor rate 3e-4, critic rate 1e-4, cloning weight 1.0, plateau patience 2), trained on cells drawn "
+              "per episode: friction U(0.1, 0.8), clearance U(0.02, 0.5) mm, force noise U(0, 1) N, hole offsets "
+              "±2 mm, stiffness error ±30 %, hole axis ±1°",
 }
 
 
