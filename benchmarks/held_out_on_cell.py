@@ -53,20 +53,22 @@ def runs_of(out: Path, cells: list[str], methods: list[str]) -> list[tuple[str, 
     return found
 
 
+def success_rate(rows: list[dict], sign: int | None = None) -> float:
+    """Pooled success of the signed-angle rows with tilt sign ``sign`` (+1, −1; None: all)."""
+    chosen = [r for r in rows if sign is None or np.sign(r["angle_deg"]) == sign]
+    return sum(r["successes"] for r in chosen) / sum(r["trials"] for r in chosen)
+
+
 def pooled(rows: list[dict]) -> list[dict]:
     """Per (cell, method): runs, the success on +θ, −θ and all, and the failed starts by ending."""
     table = []
     for cell, method in sorted({(r["cell"], r["method"]) for r in rows}):
         mine = [r for r in rows if r["cell"] == cell and r["method"] == method]
-
-        def rate(sign: int | None, mine=mine) -> float:
-            chosen = [r for r in mine if sign is None or np.sign(r["angle_deg"]) == sign]
-            return sum(r["successes"] for r in chosen) / sum(r["trials"] for r in chosen)
-
         failed = sorted({r["seed"] for r in mine if r["successes"] < r["trials"]})
         table.append({"cell": cell, "method": METHOD_LABELS.get(method, method), "runs": len({r["seed"] for r in mine}),
-                      "trials": sum(r["trials"] for r in mine), "held_out": rate(None), "held_out_plus": rate(1),
-                      "held_out_minus": rate(-1), "overloads": sum(r["overloads"] for r in mine),
+                      "trials": sum(r["trials"] for r in mine), "held_out": success_rate(mine),
+                      "held_out_plus": success_rate(mine, 1), "held_out_minus": success_rate(mine, -1),
+                      "overloads": sum(r["overloads"] for r in mine),
                       "out_of_workspace": sum(r["out_of_workspace"] for r in mine),
                       "time_outs": sum(r["time_outs"] for r in mine),
                       "runs_below_1": " ".join(str(s) for s in failed)})
