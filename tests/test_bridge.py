@@ -712,6 +712,9 @@ def test_serve_sim_runs_the_stall_escape_its_task_or_flag_says(tmp_path):
     assert served() == served("--task", str(cell)) == TrainConfig.from_preset("default").task.stall_escape_after == 0
     assert served("--task", str(escaping)) == 4 and served("--task", str(escaping), "--stall-escape-after", "0") == 0
     assert served("--stall-escape-after", "3") == TrainConfig.from_preset("cell").task.stall_escape_after == 3
+    square, round_peg = ("--env", "vcskill/PegInHole3D-v0"), ("--env", "vcskill/RoundPegInHole3D-v0")
+    assert served(*square) == 3 and served(*round_peg) == 0  # the square cell's escape (registration.ENV_IDS)
+    assert served(*square, "--task", str(cell)) == 0 and served(*square, "--stall-escape-after", "0") == 0
     with pytest.raises(ConfigError, match="stall_escape_after"):
         served("--stall-escape-after", "-1")
 

@@ -384,7 +384,7 @@ def test_a_six_dof_robot_behind_the_bridge_announces_its_dofs_and_steps_like_the
             make_env(robot=server.url, task=TaskConfig(max_steps=12))
 
 
-def test_train_env_flag_sets_the_tasks_dofs_and_shape_under_task_changes():
+def test_train_env_flag_sets_the_tasks_dofs_and_shape_under_task_changes(tmp_path):
     from vcskill.cli import build_parser
     from vcskill.cli.train import _config_from
     from vcskill.errors import UsageError
@@ -395,7 +395,19 @@ def test_train_env_flag_sets_the_tasks_dofs_and_shape_under_task_changes():
                               "friction=0.3", "--out", "unused"])
     task = _config_from(args).task
     assert (task.dofs, task.shape, task.friction) == ("spatial", "round", 0.3)
-    assert env_task("vcskill/PegInHole3D-v0") == TaskConfig(dofs="spatial") and set(ENV_IDS) <= set(gym.registry)
+    assert set(ENV_IDS) <= set(gym.registry)
+    # the square cell runs the stall escape by default; a task of yours keeps its own, as --task and --config do
+    assert env_task("vcskill/PegInHole3D-v0") == TaskConfig(dofs="spatial", stall_escape_after=3)
+    assert env_task("vcskill/PegInHole3D-v0", TaskConfig(friction=0.3)) == TaskConfig(dofs="spatial", friction=0.3)
+    assert gym.make("vcskill/PegInHole3D-v0").unwrapped.task.stall_escape_after == 3
+    assert env_task("vcskill/RoundPegInHole3D-v0").stall_escape_after == 0
+    train = ["train", "--method", "mge", "--env", "vcskill/PegInHole3D-v0", "--out", "unused"]
+    assert _config_from(parser.parse_args(train)).task.stall_escape_after == 3
+    assert _config_from(parser.parse_args([*train, "--task", "stall_escape_after=0"])).task.stall_escape_after == 0
+    config = tmp_path / "off.toml"
+    config.write_text("method = 'mge'\n[task]\nstall_escape_after = 0\nfriction = 0.4\n")
+    from_file = _config_from(parser.parse_args([*train, "--config", str(config)])).task
+    assert (from_file.dofs, from_file.stall_escape_after, from_file.friction) == ("spatial", 0, 0.4)
     with pytest.raises(UsageError, match="unknown env"):
         _config_from(parser.parse_args(["train", "--method", "mge", "--env", "vcskill/Nope-v0", "--out", "x"]))
 

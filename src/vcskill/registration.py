@@ -16,20 +16,39 @@ from vcskill.task import TaskConfig
 
 ENV_IDS: dict[str, dict] = {
     "vcskill/PegInHole2D-v0": {},
-    "vcskill/PegInHole3D-v0": {"dofs": "spatial", "shape": "square"},
+    "vcskill/PegInHole3D-v0": {"dofs": "spatial", "shape": "square", "stall_escape_after": 3},
     "vcskill/RoundPegInHole3D-v0": {"dofs": "spatial", "shape": "round"},
 }
-"""The registered envs and the TaskConfig fields each sets: the paper's planar task; the 3D square peg
-23.00 in a 23.04 mm square hole and the round peg ⌀ 23.00 in ⌀ 23.04 mm, six DOFs (issue 21; docs/task.md)."""
+"""The registered envs and the TaskConfig fields each sets over the defaults: the paper's planar task; the 3D
+square peg 23.00 in a 23.04 mm square hole and the round peg ⌀ 23.00 in ⌀ 23.04 mm, six DOFs (issue 21;
+docs/task.md). The square cell's controller runs the stall escape, the round one's does not: measured to
+help the one and to hurt the other (docs/task.md, "The stall escape")."""
+
+ENV_ID_FIELDS = ("dofs", "shape")
+"""The fields that make an id's env. Its other fields are its cell's defaults, which yours replace."""
+
+
+def env_defining_fields(env_id: str) -> dict:
+    """The id's DOFs and shape (ENV_ID_FIELDS); ValueError for an id that is not vcskill's."""
+    if env_id not in ENV_IDS:
+        raise ValueError(f"unknown env {env_id!r}; vcskill registers {', '.join(ENV_IDS)}")
+    return {k: v for k, v in ENV_IDS[env_id].items() if k in ENV_ID_FIELDS}
+
+
+def env_defaults(env_id: str) -> dict:
+    """The id's cell defaults: its fields other than the DOFs and shape (ValueError for an unknown id)."""
+    env_defining_fields(env_id)
+    return {k: v for k, v in ENV_IDS[env_id].items() if k not in ENV_ID_FIELDS}
 
 
 def env_task(env_id: str, task: TaskConfig | None = None) -> TaskConfig:
-    """The task of a registered env id: ``task`` (default TaskConfig()) with the id's fields (ENV_IDS);
-    ValueError for an id that is not vcskill's."""
-    if env_id not in ENV_IDS:
-        raise ValueError(f"unknown env {env_id!r}; vcskill registers {', '.join(ENV_IDS)}")
-    task = task or TaskConfig()
-    return task.replace(**ENV_IDS[env_id]) if ENV_IDS[env_id] else task
+    """The task of a registered env id. Without ``task``: TaskConfig() with every field of the id (ENV_IDS);
+    with one: ``task`` with the id's DOFs and shape, its other fields as they are (a task you pass is yours,
+    the square's stall escape included). ValueError for an id that is not vcskill's."""
+    if task is None:
+        return TaskConfig().replace(**env_defaults(env_id), **env_defining_fields(env_id))
+    defining = env_defining_fields(env_id)
+    return task.replace(**defining) if defining else task
 
 
 def make_env(robot: str | None = None, *, env_id: str | None = None, **kwargs) -> gym.Env:

@@ -355,14 +355,16 @@ class TrainConfig:
         return "\n".join(lines) + "\n"
 
     @classmethod
-    def from_toml(cls, text: str, source: str = "<config>", preset: str = "default") -> TrainConfig:
-        """Fields of the TOML document over those of ``preset`` (PRESETS) over the defaults."""
+    def from_toml(cls, text: str, source: str = "<config>", preset: str = "default",
+                  defaults: dict | None = None) -> TrainConfig:
+        """Fields of the TOML document over ``defaults`` (nested; e.g. an env id's cell) over those of
+        ``preset`` (PRESETS) over the defaults."""
         try:
             document = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError("config", f"{source} is not valid TOML: {exc}") from None
         _refuse_flat_keys(document)
-        return cls.from_dict(merge_changes(preset_fields(preset), document))
+        return cls.from_dict(merge_changes(merge_changes(preset_fields(preset), defaults or {}), document))
 
 
 # --- presets: the one place they are defined ----------------------------------------------
@@ -460,9 +462,10 @@ def preset_fields(preset: str) -> dict:
     return PRESETS[preset]
 
 
-def load_config(path: str | Path, preset: str | None = None, changes: dict | None = None) -> TrainConfig:
+def load_config(path: str | Path, preset: str | None = None, changes: dict | None = None,
+                defaults: dict | None = None) -> TrainConfig:
     """Read a TOML file into a TrainConfig; ``changes`` (nested) replace file values, which replace
-    the ``preset``'s (PRESETS; None = the defaults)."""
+    ``defaults`` (nested; an env id's cell), which replace the ``preset``'s (PRESETS; None = the defaults)."""
     path = Path(path)
     try:
         text = path.read_text()
@@ -470,7 +473,7 @@ def load_config(path: str | Path, preset: str | None = None, changes: dict | Non
         raise FileNotFoundError(f"config file {path} does not exist") from None
     except UnicodeDecodeError:
         raise ConfigError("config", f"{path} is not a text file") from None
-    config = TrainConfig.from_toml(text, source=str(path), preset=preset or "default")
+    config = TrainConfig.from_toml(text, source=str(path), preset=preset or "default", defaults=defaults)
     return config.updated(changes) if changes else config
 
 

@@ -63,8 +63,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="TOML file of TaskConfig fields (geometry, limits, friction ...); default: the paper's")
     parser.add_argument("--stall-escape-after", type=int, default=None, metavar="N",
                         help="the robot's stall escape: push after N stalled steps inside the hole, 0 off "
-                             "(default: --task's value, 0 without --task; --preset cell and robust learners "
-                             "expect 3)")
+                             "(default: --task's value, else --env's: 3 for the square peg, 0 otherwise; --preset "
+                             "cell and robust learners expect 3)")
     parser.add_argument("--env", metavar="ID", default=None,
                         help="serve a registered vcskill env's cell (e.g. vcskill/PegInHole3D-v0: six DOFs), "
                              "over --task")
@@ -87,12 +87,9 @@ def load_task(path: Path | None) -> TaskConfig:
 
 
 def served_task(args: argparse.Namespace) -> TaskConfig:
-    """The simulated robot's task: --task (default: the paper's cell), its stall escape replaced by
-    --stall-escape-after when given, the DOFs of --env."""
-    task = load_task(args.task)
-    escape = getattr(args, "stall_escape_after", None)
-    if escape is not None:  # a negative N: ConfigError, a UsageError
-        task = dataclasses.replace(task, stall_escape_after=escape)
+    """The simulated robot's task: --task (default: the paper's cell, or --env's cell without --task) with
+    the DOFs of --env, its stall escape replaced by --stall-escape-after when given."""
+    task = None if args.task is None else load_task(args.task)
     if getattr(args, "env", None):
         from vcskill.registration import env_task
 
@@ -100,6 +97,10 @@ def served_task(args: argparse.Namespace) -> TaskConfig:
             task = env_task(args.env, task)
         except ValueError as exc:
             raise UsageError(f"--env: {exc}") from None
+    task = task or TaskConfig()
+    escape = getattr(args, "stall_escape_after", None)
+    if escape is not None:  # a negative N: ConfigError, a UsageError
+        task = dataclasses.replace(task, stall_escape_after=escape)
     return task
 
 

@@ -89,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _config_from(args):
-    from vcskill.agents.config import TrainConfig, load_config
+    from vcskill.agents.config import TrainConfig, load_config, merge_changes
 
     changes: dict = {}
     for dest, (group, name) in _OVERRIDES.items():
@@ -97,21 +97,23 @@ def _config_from(args):
             (changes.setdefault(group, {}) if group else changes)[name] = getattr(args, dest)
     if args.no_tensorboard:
         changes.setdefault("run", {})["tensorboard"] = False
+    cell = {}  # the env id's cell defaults: over the preset, under --config and --task
     if args.env:
-        from vcskill.registration import ENV_IDS
+        from vcskill.registration import env_defaults, env_defining_fields
 
-        if args.env not in ENV_IDS:
-            raise UsageError(f"--env: unknown env {args.env!r}; vcskill registers {', '.join(ENV_IDS)}")
-        changes["task"] = dict(ENV_IDS[args.env])
+        try:
+            changes["task"], cell = env_defining_fields(args.env), {"task": env_defaults(args.env)}
+        except ValueError as exc:
+            raise UsageError(f"--env: {exc}") from None
     if args.task:
         from vcskill.cli.evaluate import parse_task_changes
 
         changes["task"] = changes.get("task", {}) | parse_task_changes(args.task)
     if args.config:
-        return load_config(args.config, preset=args.preset, changes=changes)
+        return load_config(args.config, preset=args.preset, changes=changes, defaults=cell)
     if "method" not in changes:
         raise UsageError("--method is required (or a --config file that sets method)")
-    return TrainConfig.from_preset(args.preset or "default", changes)
+    return TrainConfig.from_preset(args.preset or "default", merge_changes(cell, changes))
 
 
 def _guard(job, run_dir):
