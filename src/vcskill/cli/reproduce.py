@@ -23,8 +23,9 @@
   --task FIELD=VALUE (repeatable) trains every run of fig4/table2/fig5 on another cell, e.g.
   --task friction=0.4; give such a sweep its own --out (a cached run of another cell is retrained).
   --env ID trains them on a registered vcskill env (vcskill/PegInHole3D-v0, RoundPegInHole3D-v0: the
-  3D cells; their Table II has no non-learned rows, the baselines being planar), and collects Table I
-  there (its exploring controller then pushes with a random stiffness per DOF or acts at random).
+  3D cells, the square one with its default stall escape; their Table II has no non-learned rows, the
+  baselines being planar), and collects Table I there (its exploring controller then pushes with a random
+  stiffness per DOF or acts at random).
 """
 
 from __future__ import annotations

@@ -54,7 +54,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--env", metavar="ID",
                         help="train on a registered vcskill env (default vcskill/PegInHole2D-v0; "
                              "vcskill/PegInHole3D-v0 and vcskill/RoundPegInHole3D-v0 are the 3D square and round "
-                             "pegs): sets the task's dofs and shape, under --task")
+                             "pegs): sets the task's dofs and shape, and its cell's defaults under --config and "
+                             "--task (the square peg's stall escape, stall_escape_after=3; =0 turns it off)")
     parser.add_argument("--no-tensorboard", action="store_true", help="do not write TensorBoard events")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
