@@ -28,27 +28,28 @@ ENV_ID_FIELDS = ("dofs", "shape")
 """The fields that make an id's env. Its other fields are its cell's defaults, which yours replace."""
 
 
-def env_defining_fields(env_id: str) -> dict:
-    """The id's DOFs and shape (ENV_ID_FIELDS); ValueError for an id that is not vcskill's."""
+def _fields(env_id: str) -> dict:
     if env_id not in ENV_IDS:
         raise ValueError(f"unknown env {env_id!r}; vcskill registers {', '.join(ENV_IDS)}")
-    return {k: v for k, v in ENV_IDS[env_id].items() if k in ENV_ID_FIELDS}
+    return ENV_IDS[env_id]
+
+
+def env_defining_fields(env_id: str) -> dict:
+    """The id's DOFs and shape (ENV_ID_FIELDS); ValueError for an id that is not vcskill's."""
+    return {k: v for k, v in _fields(env_id).items() if k in ENV_ID_FIELDS}
 
 
 def env_defaults(env_id: str) -> dict:
     """The id's cell defaults: its fields other than the DOFs and shape (ValueError for an unknown id)."""
-    env_defining_fields(env_id)
-    return {k: v for k, v in ENV_IDS[env_id].items() if k not in ENV_ID_FIELDS}
+    return {k: v for k, v in _fields(env_id).items() if k not in ENV_ID_FIELDS}
 
 
 def env_task(env_id: str, task: TaskConfig | None = None) -> TaskConfig:
     """The task of a registered env id. Without ``task``: TaskConfig() with every field of the id (ENV_IDS);
     with one: ``task`` with the id's DOFs and shape, its other fields as they are (a task you pass is yours,
     the square's stall escape included). ValueError for an id that is not vcskill's."""
-    if task is None:
-        return TaskConfig().replace(**env_defaults(env_id), **env_defining_fields(env_id))
-    defining = env_defining_fields(env_id)
-    return task.replace(**defining) if defining else task
+    base = TaskConfig().replace(**env_defaults(env_id)) if task is None else task
+    return base.replace(**env_defining_fields(env_id))
 
 
 def make_env(robot: str | None = None, *, env_id: str | None = None, **kwargs) -> gym.Env:

@@ -178,14 +178,15 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _env_fields(args) -> dict:
-    """The TaskConfig fields of --env (registration.ENV_IDS; none without it)."""
+    """The TaskConfig fields of --env, its cell's defaults included (registration.ENV_IDS; none without it)."""
     if getattr(args, "env", None) is None:
         return {}
-    from vcskill.registration import ENV_IDS
+    from vcskill.registration import env_defaults, env_defining_fields
 
-    if args.env not in ENV_IDS:
-        raise UsageError(f"--env: unknown env {args.env!r}; vcskill registers {', '.join(ENV_IDS)}")
-    return ENV_IDS[args.env]
+    try:
+        return {**env_defaults(args.env), **env_defining_fields(args.env)}
+    except ValueError as exc:
+        raise UsageError(f"--env: {exc}") from None
 
 
 def _training_jobs(args, methods: list[str], angles) -> list:
