@@ -7,6 +7,7 @@ the oracles are the clearance, the analytic support of the filleted pegs and the
 """
 
 import math
+import re
 
 import mujoco
 import numpy as np
@@ -15,7 +16,7 @@ import pytest
 from vcskill.sim import probes3d as p3
 from vcskill.sim import statics as st
 from vcskill.sim.model import PhysicsConfig, build_model
-from vcskill.sim.model3d import DOFS, Cell3D, build_mjcf3d, build_model3d, plane_geoms
+from vcskill.sim.model3d import DOFS, PLANE_OFF_MARGIN, Cell3D, build_mjcf3d, build_model3d, plane_geoms
 from vcskill.sim.robot import StiffnessRobot
 from vcskill.sim.robot3d import StiffnessRobot3D, StiffnessRobotN, angles_from_matrix, hinge_axes, rotation_matrix
 from vcskill.task import TaskConfig
@@ -109,6 +110,8 @@ def test_round_hole_is_closed_and_planes_start_switched_off():
     model, data = _model(ROUND)
     assert len(plane_geoms(model)) == ROUND.hole_segments
     assert np.all(model.geom_conaffinity[plane_geoms(model)] == 0)
+    planes = [i for i in range(model.npair) if model.pair(i).name.startswith("plane_")]
+    assert len(planes) == ROUND.hole_segments and np.all(model.pair_margin[planes] == PLANE_OFF_MARGIN)
     down = np.array([0.0, -1.0, 0.0])
     for radius in (12.2e-3, 14e-3, 17e-3, 24e-3, 30e-3):
         for phi in DIRECTIONS[::4]:
@@ -117,6 +120,61 @@ def test_round_hole_is_closed_and_planes_start_switched_off():
                 continue
             drop = p3.free_play(model, data, np.concatenate([tip, np.zeros(3)]), down, reach=5e-3)
             assert drop == pytest.approx(2e-3, abs=0.01e-6), f"r {radius * 1e3} mm, phi {phi:.2f}"
+
+
+def _dynamic_twin(cell: Cell3D) -> mujoco.MjModel:
+    """The same round cell with its explicit pairs replaced by the dynamic collisions they stand for (the edges
+    with the side and the collar by contype/conaffinity; the planes off)."""
+    mjcf = re.sub(r"\s*<pair [^>]*/>", "", build_mjcf3d(TASK, cell))
+    paired = ' contype="0" conaffinity="0"'
+    side, only_side = ' contype="2" conaffinity="0"', ' contype="0" conaffinity="2"'  # the peg side's bit
+    for name, bits in (("edge_", only_side), ("peg_body", side), ("peg_collar", side)):
+        mjcf = re.sub(rf'(<geom name="{name}[^>]*?){paired}', rf"\1{bits}", mjcf)
+    return mujoco.MjModel.from_xml_string(mjcf)
+
+
+def _contacts(model, data) -> list[tuple]:
+    """Every contact as (geom names, dist, includemargin, position, normal, friction, solref, solimp), sorted."""
+    out = []
+    for c in data.contact[: data.ncon]:
+        names = tuple(sorted(model.geom(int(g)).name for g in c.geom))
+        out.append((names, c.dist, c.includemargin, *c.pos, *c.frame[:3], *c.friction, *c.solref, *c.solimp))
+    return sorted(out)
+
+
+@pytest.mark.parametrize("cell", ["round", "round-mesh"])
+def test_round_pairs_are_the_dynamic_contacts(cell):
+    """The round cell's explicit pairs (edges × side and collar) give exactly the contacts MuJoCo's dynamic
+    collisions give for the same geoms (distance, margin, point, normal, friction, solver parameters), at tilted
+    placements pressed against the edges near the mouth; and set_friction reaches the pairs."""
+    robot = StiffnessRobot3D(TASK, CELLS[cell])
+    model, data = robot.model, robot.data
+    twin = _dynamic_twin(CELLS[cell])
+    twin_data = mujoco.MjData(twin)
+    rng = np.random.default_rng(4)
+    touching = 0
+    for mu in (TASK.friction, 0.6):
+        robot.set_friction(mu)
+        twin.geom_friction[:, 0] = mu
+        for _ in range(10):
+            phi = rng.uniform(0, 2 * math.pi)
+            angles = p3.tilt_angles(math.radians(rng.uniform(0.5, 3.0)), phi)
+            pose = np.concatenate([[0.0, rng.uniform(-1.5e-3, -0.1e-3), 0.0], angles])
+            if p3.touching(model, data, pose):
+                continue
+            for e in (p3.horizontal(phi), -p3.horizontal(phi)):  # pressed 3 µm into the rim on either side
+                pressed = pose.copy()
+                pressed[:3] += (p3.free_play(model, data, pose, e, reach=3e-3) + 3e-6) * e
+                for m, d in ((model, data), (twin, twin_data)):
+                    d.qpos[:6] = pressed
+                    mujoco.mj_forward(m, d)
+                ours, dynamic = _contacts(model, data), _contacts(twin, twin_data)
+                assert [c[0] for c in ours] == [c[0] for c in dynamic]
+                np.testing.assert_allclose([c[1:] for c in ours], [c[1:] for c in dynamic], rtol=0, atol=1e-12)
+                edge = [c for c in ours if c[0][0].startswith("edge_")]
+                touching += len(edge) > 0
+                assert all(c[9] == mu for c in edge)  # the pair's sliding friction
+    assert touching >= 10, "the placements touch the edges"
 
 
 def test_cell_config_is_validated():

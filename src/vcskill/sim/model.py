@@ -259,6 +259,10 @@ def _hole_geoms(g: _Dims) -> list[str]:
     return geoms
 
 
+SPIN_FRICTION, ROLL_FRICTION = 0.005, 0.0001
+"""Torsional and rolling friction of every geom (MuJoCo's defaults): the sliding one is the task's."""
+
+
 def _options_and_defaults(task: TaskConfig, physics: PhysicsConfig) -> str:
     """Solver options and the contact defaults every geom inherits (the friction is the task's)."""
     return f"""  <compiler angle="radian" autolimits="true"/>
@@ -267,7 +271,7 @@ def _options_and_defaults(task: TaskConfig, physics: PhysicsConfig) -> str:
           cone="elliptic" impratio="{physics.impratio}" gravity="0 0 0"/>
   <default>
     <geom solref="{physics.solref}" solimp="{physics.solimp}" margin="0"
-          friction="{task.friction} 0.005 0.0001" condim="3"/>
+          friction="{task.friction} {SPIN_FRICTION} {ROLL_FRICTION}" condim="3"/>
   </default>
 """
 

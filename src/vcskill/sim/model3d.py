@@ -55,7 +55,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from vcskill.sim.model import PhysicsConfig, _f, _options_and_defaults
+from vcskill.sim.model import ROLL_FRICTION, SPIN_FRICTION, PhysicsConfig, _f, _options_and_defaults
 from vcskill.task import TaskConfig
 
 DOFS = ("x", "y", "z", "rx", "ry", "rz")
@@ -145,6 +145,16 @@ _ONLY_SIDE = f' contype="0" conaffinity="{_PEG_SIDE}"'
 _BOTTOM = f' contype="{_PEG_BOTTOM}" conaffinity="0"'
 _SIDE = f' contype="{_PEG_SIDE}" conaffinity="0"'
 _WHOLE = f' contype="{_PEG_BOTTOM | _PEG_SIDE}" conaffinity="0"'
+_PAIRED = ' contype="0" conaffinity="0"'
+"""Out of the dynamic collisions: the geom meets its partners only through explicit pairs (_round_pairs)."""
+BAND_PEGS = ("capsule+disc", "capsule+mesh")
+"""Round pegs with a separate bottom band. Their side and collar meet the edges, and the band the walls' planes,
+through explicit ``<pair>``s instead of the dynamic collisions: MuJoCo's midphase then has only the band against
+the walls, the table's top and the floor to sort, and a pair costs one bounding-sphere test before its
+narrowphase (docs/cells3d.md, "Explicit pairs")."""
+PLANE_OFF_MARGIN = -1.0
+"""Margin of a wall plane's pair while the planes are off [m]: a contact would need 1 m of penetration, and the
+bounding-sphere test rejects the pair before its narrowphase (robot3d switches the planes on by the band's margin)."""
 _BAND_HALF = 0.1e-3
 """Half-height of the straight part of the round peg's bottom band [m] (capsule+disc, capsule+mesh)."""
 _TOP_THICK = 0.2e-3
@@ -216,14 +226,14 @@ def _round_peg(g: _Dims3, cell: Cell3D) -> tuple[str, str]:
         return (_mesh_asset("peg_mesh", verts),
                 f'<geom name="peg_body" type="mesh" mesh="peg_mesh" quat="{_f(_Y_UP)}"{_WHOLE}/>\n')
     a = R + 0.1e-3  # the side capsule's axis starts here: its lower hemisphere lies inside the peg
-    side = _capsule("peg_body", [0, a, 0], [0, L - R, 0], R, _SIDE)
+    side = _capsule("peg_body", [0, a, 0], [0, L - R, 0], R, _PAIRED)
     if cell.round_peg == "capsule+mesh":
         # below the capsule's full radius, the collar (cylinder + fillet) for the edges, and a thin band at the
         # bottom for the rest: convex meshes (a torus is not a primitive)
         collar = _prism_vertices(round_peg_profile(d, r, a + 0.1e-3, cell.fillet_rings), n)
         band = _prism_vertices(round_peg_profile(d, r, r + 2 * _BAND_HALF, cell.fillet_rings), n)
         return (_mesh_asset("peg_collar_mesh", collar) + _mesh_asset("peg_band_mesh", band), side
-                + f'<geom name="peg_collar" type="mesh" mesh="peg_collar_mesh" quat="{_f(_Y_UP)}"{_SIDE}/>\n'
+                + f'<geom name="peg_collar" type="mesh" mesh="peg_collar_mesh" quat="{_f(_Y_UP)}"{_PAIRED}/>\n'
                 + f'<geom name="peg_bottom" type="mesh" mesh="peg_band_mesh" quat="{_f(_Y_UP)}"{_BOTTOM}/>\n')
     if cell.round_peg == "capsule+disc":
         # cylinders of radius d/2 − r_f inflated by a contact margin r_f (the constraint acts at distance
@@ -232,7 +242,7 @@ def _round_peg(g: _Dims3, cell: Cell3D) -> tuple[str, str]:
         band_top = r + _BAND_HALF * 2
         return "", side + (
             f'<geom name="peg_collar" type="cylinder" fromto="0 {_f([r])} 0 0 {_f([a + 0.1e-3])} 0" '
-            f'size="{_f([R - r])}" margin="{_f([r])}"{_SIDE}/>\n'
+            f'size="{_f([R - r])}" margin="{_f([r])}"{_PAIRED}/>\n'
             f'<geom name="peg_bottom" type="cylinder" fromto="0 {_f([r])} 0 0 {_f([band_top])} 0" '
             f'size="{_f([R - r])}" margin="{_f([r])}"{_BOTTOM}/>\n')
     body = (f'<geom name="peg_body" type="cylinder" pos="{_f([0, r + (L - r) / 2, 0])}" '
@@ -279,8 +289,9 @@ def round_hole_outer(g: _Dims3, segments: int) -> tuple[float, float]:
     return S, S * math.sqrt(2) / math.cos(math.pi / segments) + 0.5e-3
 
 
-def _round_hole(g: _Dims3, segments: int) -> str:
-    """A ring of box walls tangent to the radius D/2, their edge capsules and table boxes, the slabs."""
+def _round_hole(g: _Dims3, segments: int, paired: bool) -> str:
+    """A ring of box walls tangent to the radius D/2, their edge capsules and table boxes, the slabs; ``paired``:
+    the edges and the planes collide only through explicit pairs (BAND_PEGS)."""
     D, H, rho, W = g.D, g.H, g.rho, g.W
     R = D / 2
     S, R_out = round_hole_outer(g, segments)
@@ -294,15 +305,16 @@ def _round_hole(g: _Dims3, segments: int) -> str:
         a = R + rho
         if rho > 0:
             c = a * e + np.array([0.0, -rho, 0.0])
-            out += _capsule(f"edge_{i}", c - a * t * tang, c + a * t * tang, rho, _ONLY_SIDE)
+            out += _capsule(f"edge_{i}", c - a * t * tang, c + a * t * tang, rho, _PAIRED if paired else _ONLY_SIDE)
         w = max(_WALL_THICK, rho)
         out += _box(f"wall_{i}", (R + w / 2) * e + [0, -(H + rho) / 2, 0], [w / 2, (H - rho) / 2, (R + w) * t], q,
                     _ONLY_BOTTOM)
         # the wall's face as a plane (solid beyond it): compiled collidable (MuJoCo leaves geoms that collide
         # with nothing out of its bounding-volume tree), switched off by build_model3d, and on by the robot for
         # a bottom band wholly below the walls' top, where the plane and the box are the same (robot3d)
+        plane_filter = _PAIRED if paired else _ONLY_BOTTOM
         out += (f'<geom name="plane_{i}" type="plane" pos="{_f(R * e + [0, -(H + rho) / 2, 0])}" '
-                f'zaxis="{_f(-e)}" size="{_f([(H - rho) / 2, R * t, 1e-3])}"{_ONLY_BOTTOM} group="3"/>\n')
+                f'zaxis="{_f(-e)}" size="{_f([(H - rho) / 2, R * t, 1e-3])}"{plane_filter} group="3"/>\n')
         top = max(_TOP_THICK, 2 * rho)
         out += _box(f"top_{i}", ((a + R_out) / 2) * e + [0, -top / 2, 0], [(R_out - a) / 2, top / 2, R_out * t], q,
                     _ONLY_BOTTOM)
@@ -310,6 +322,26 @@ def _round_hole(g: _Dims3, segments: int) -> str:
     for s, tag in ((-1.0, "m"), (1.0, "p")):
         out += _box(f"table_x{tag}", [s * (S + span), -H / 2, 0], [span, H / 2, S], extra=_ONLY_BOTTOM)
         out += _box(f"table_z{tag}", [0, -H / 2, s * (S + span)], [W, H / 2, span], extra=_ONLY_BOTTOM)
+    return out
+
+
+def _round_pairs(task: TaskConfig, physics: PhysicsConfig, segments: int, margins: dict[str, float]) -> str:
+    """The explicit pairs of a BAND_PEGS round cell: every edge with the side and the collar, every wall plane with
+    the band (its margin PLANE_OFF_MARGIN: off until robot3d switches it on). ``margins``: the peg geoms' contact
+    margins [m]. A pair's parameters are the ones MuJoCo mixes for a dynamic contact of the two geoms (the same
+    solref, solimp and friction on both, margin their maximum; the hole's geoms have margin 0): a paired contact
+    is the dynamic one."""
+    mu = task.friction
+    friction = _f([mu, mu, SPIN_FRICTION, ROLL_FRICTION, ROLL_FRICTION])
+    common = f'condim="3" friction="{friction}" solref="{physics.solref}" solimp="{physics.solimp}"'
+    out = ""
+    for i in range(segments):
+        if task.edge_radius_mm > 0:
+            for geom in ("peg_body", "peg_collar"):
+                out += (f'    <pair name="edge_{i}_{geom}" geom1="edge_{i}" geom2="{geom}" {common} '
+                        f'margin="{_f([margins[geom]])}"/>\n')
+        out += (f'    <pair name="plane_{i}" geom1="plane_{i}" geom2="peg_bottom" {common} '
+                f'margin="{PLANE_OFF_MARGIN}"/>\n')
     return out
 
 
@@ -329,12 +361,17 @@ def build_mjcf3d(task: TaskConfig, cell: Cell3D | None = None, physics: PhysicsC
     cell = cell or Cell3D()
     physics = physics or PhysicsConfig()
     g = _Dims3.of(task)
+    pairs = ""
     if cell.shape == "square":
         assets, peg = "", _square_peg(g)
         hole = _square_hole(g)
     else:
         assets, peg = _round_peg(g, cell)
-        hole = _round_hole(g, cell.hole_segments)
+        paired = cell.round_peg in BAND_PEGS
+        hole = _round_hole(g, cell.hole_segments, paired)
+        if paired:
+            inflated = g.r if cell.round_peg == "capsule+disc" else 0.0  # the collar's margin (_round_peg)
+            pairs = _round_pairs(task, physics, cell.hole_segments, {"peg_body": 0.0, "peg_collar": inflated})
     floor_filter = _ONLY_BOTTOM if cell.shape == "round" else ""
     hole += _box("hole_floor", [0, -g.H - g.floor_thick / 2, 0], [g.W, g.floor_thick / 2, g.W], extra=floor_filter)
     asset = f"  <asset>\n    {assets}  </asset>\n" if assets else ""
@@ -356,7 +393,7 @@ def build_mjcf3d(task: TaskConfig, cell: Cell3D | None = None, physics: PhysicsC
   </worldbody>
   <contact>
     <exclude body1="hole" body2="hole"/>
-  </contact>
+{pairs}  </contact>
 {_actuators(physics)}</mujoco>
 """
 

@@ -20,7 +20,7 @@ import mujoco
 import numpy as np
 
 from vcskill.sim.model import PhysicsConfig
-from vcskill.sim.model3d import _BAND_HALF, _PEG_BOTTOM, Cell3D, build_model3d
+from vcskill.sim.model3d import _BAND_HALF, BAND_PEGS, PLANE_OFF_MARGIN, Cell3D, build_model3d
 from vcskill.sim.stiffness import StiffnessRobotN
 from vcskill.task import TaskConfig
 
@@ -95,14 +95,16 @@ class StiffnessRobot3D(StiffnessRobotN):
         self._cc = task.compliance_center_mm * 1e-3
         names = [self.model.geom(i).name for i in range(self.model.ngeom)]
         self._walls = np.array([i for i, n in enumerate(names) if n.startswith("wall_")], dtype=int)
-        self._planes = np.array([i for i, n in enumerate(names) if n.startswith("plane_")], dtype=int)
-        self._band = names.index("peg_bottom") if self.cell.round_peg in ("capsule+disc", "capsule+mesh") else -1
-        self.use_planes = self.cell.shape == "round" and self._band >= 0 and len(self._planes) > 0
+        self._plane_pairs = np.array([i for i in range(self.model.npair)
+                                      if self.model.pair(i).name.startswith("plane_")], dtype=int)
+        self._band = names.index("peg_bottom") if self.cell.round_peg in BAND_PEGS else -1
+        self.use_planes = self.cell.shape == "round" and self._band >= 0 and len(self._plane_pairs) > 0
         """Round cell with a separate bottom band (capsule+mesh, capsule+disc): collide the band with the walls'
         planes instead of their boxes while it lies wholly below the walls' top — the same surfaces there, and
         a plane is a cheap analytic partner (docs/cells3d.md, "Planes at depth")."""
         self._wall_affinity = self.model.geom_conaffinity[self._walls].copy()
-        self._plane_affinity = _PEG_BOTTOM
+        self._plane_margin = float(self.model.geom_margin[self._band]) if self._band >= 0 else 0.0
+        """A plane pair's margin while on: the band's (the planes' is 0), as MuJoCo mixes a dynamic contact's."""
         self._deep = False
         self._chunk_start = np.empty(mujoco.mj_stateSize(self.model, _STATE))
         self.plane_chunks = 0
@@ -126,7 +128,7 @@ class StiffnessRobot3D(StiffnessRobotN):
     def _set_deep(self, deep: bool) -> None:
         if deep != self._deep:
             self.model.geom_conaffinity[self._walls] = 0 if deep else self._wall_affinity
-            self.model.geom_conaffinity[self._planes] = self._plane_affinity if deep else 0
+            self.model.pair_margin[self._plane_pairs] = self._plane_margin if deep else PLANE_OFF_MARGIN
             self._deep = deep
 
     def _chunk(self, nstep: int) -> None:

@@ -106,8 +106,10 @@ class StiffnessRobotN:
         self.set_reference(self.pose)
 
     def set_friction(self, friction: float) -> None:
-        """Sliding friction of every geom (MuJoCo combines a pair's by the maximum: the pair's μ)."""
+        """Sliding friction of every geom (MuJoCo combines a pair's by the maximum: the pair's μ) and of every
+        explicit pair (both tangential directions)."""
         self.model.geom_friction[:, 0] = friction
+        self.model.pair_friction[:, :2] = friction
 
     def set_stiffness_error(self, error: np.ndarray) -> None:
         """ε per DOF: from now on the robot realizes K (1 + ε) for a commanded K."""
