@@ -152,11 +152,11 @@ def test_round_pairs_are_the_dynamic_contacts(cell):
     twin = _dynamic_twin(CELLS[cell])
     twin_data = mujoco.MjData(twin)
     rng = np.random.default_rng(4)
-    touching = 0
+    touching = placements = 0
     for mu in (TASK.friction, 0.6):
         robot.set_friction(mu)
         twin.geom_friction[:, 0] = mu
-        for _ in range(10):
+        for _ in range(20):
             phi = rng.uniform(0, 2 * math.pi)
             angles = p3.tilt_angles(math.radians(rng.uniform(0.5, 3.0)), phi)
             pose = np.concatenate([[0.0, rng.uniform(-1.5e-3, -0.1e-3), 0.0], angles])
@@ -172,9 +172,30 @@ def test_round_pairs_are_the_dynamic_contacts(cell):
                 assert [c[0] for c in ours] == [c[0] for c in dynamic]
                 np.testing.assert_allclose([c[1:] for c in ours], [c[1:] for c in dynamic], rtol=0, atol=1e-12)
                 edge = [c for c in ours if c[0][0].startswith("edge_")]
-                touching += len(edge) > 0
+                touching, placements = touching + (len(edge) > 0), placements + 1
                 assert all(c[9] == mu for c in edge)  # the pair's sliding friction
-    assert touching >= 10, "the placements touch the edges"
+    assert placements >= 30 and touching >= 15, "the placements touch the edges"
+
+
+def test_a_round_robot_pickled_before_the_pairs_keeps_its_boxes():
+    """A checkpoint's round robot from before the explicit pairs (no ``_plane_pairs``; its planes dynamic geoms,
+    maybe on at pickling) resumes on the walls' boxes: walls collidable again, the planes no longer used."""
+    robot = StiffnessRobot3D(TASK, ROUND)
+    walls = robot._walls
+    state = dict(robot.__getstate__() if hasattr(robot, "__getstate__") else robot.__dict__)
+    for key in ("_plane_pairs", "_plane_margin"):
+        state.pop(key)
+    planes = plane_geoms(robot.model)
+    state.update(_planes=planes, _deep=True)
+    robot.model.geom_conaffinity[walls] = 0  # as _set_deep(True) left an old model
+    robot.model.geom_conaffinity[planes] = 1
+    old = StiffnessRobot3D.__new__(StiffnessRobot3D)
+    old.__setstate__(state)
+    assert not old.use_planes and not old._deep
+    assert np.all(old.model.geom_conaffinity[walls] > 0) and np.all(old.model.geom_conaffinity[planes] == 0)
+    k = np.array([1000.0, 2000.0, 1000.0, 5.0, 5.0, 5.0])
+    old.place(np.array([0.0, 0.2e-3, 0, 0, 0, 0]), k)
+    assert old.step(np.array([0.0, -3e-3, 0, 0, 0, 0]), k).pose[1] < -2e-3 and old.plane_chunks == 0
 
 
 def test_cell_config_is_validated():

@@ -40,7 +40,8 @@ order: a few per cent at 10°), and the generalized force of a hinge is the mome
   "capsule+mesh" (convex meshes instead, exact contact points, facets ±0.43 µm) wedges at μd but
   costs 1.5–2× and settles worse. Contact filtering keeps the candidate pairs few: the walls, the
   table's top and the floor collide only with the band, the edges only with the side and the
-  collar (see _PEG_BOTTOM for why nothing is lost).
+  collar (see _PEG_BOTTOM for why nothing is lost); the edges, and the walls' planes, through
+  explicit pairs (BAND_PEGS), which skip the midphase.
 
 Gravity off, the solver settings and contact defaults of the planar cell (PhysicsConfig).
 """

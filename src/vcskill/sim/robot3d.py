@@ -112,6 +112,19 @@ class StiffnessRobot3D(StiffnessRobotN):
         mm = 1e-3
         self._band_geometry = (task.peg_width_mm * mm / 2, task.fillet_mm * mm, task.edge_radius_mm * mm)
 
+    def __setstate__(self, state: dict) -> None:
+        # a round robot pickled before the explicit pairs (session 17) carries a model whose planes are dynamic
+        # geoms, off: it keeps its boxes everywhere (the same surfaces; the planes only made depth cheaper)
+        self.__dict__.update(state)
+        if "_plane_pairs" not in state:
+            if self.__dict__.get("_deep"):  # pickled with the planes on: back to the boxes
+                self.model.geom_conaffinity[self._walls] = self._wall_affinity
+                self.model.geom_conaffinity[state["_planes"]] = 0
+            self._deep = False
+            self._plane_pairs = np.zeros(0, dtype=int)
+            self._plane_margin = 0.0
+            self.use_planes = False
+
     # --- the round cell's collision modes ----------------------------------------------------------------
     DEEP_MARGIN = 0.5e-3
     """The band must be this far below the walls' top to switch to the planes [m]; a chunk after which it is
