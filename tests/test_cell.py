@@ -256,6 +256,31 @@ def test_randomized_fields_are_drawn_per_fresh_start_reproducibly_and_applied():
     assert env.cell.hole_width_mm == cell["hole_width_mm"] and env.cell.friction == cell["friction"]
 
 
+@pytest.mark.parametrize("dofs", ["planar", "spatial"])
+def test_a_drawn_compliance_centre_is_where_the_hinges_sit_and_the_start_is_the_same(dofs):
+    """Each fresh start's compliance centre is drawn and built: the rotational joints sit at the drawn height
+    above the tip; the peg starts with its tip where it starts at a centre of 0 (the start gap above the
+    mouth), and an upright peg's pose is its tip's whatever the centre."""
+    fields = dict(randomize={"compliance_center_mm": [0.0, 30.0]}, dofs=dofs)
+    env, plain = _env(**fields), _env(dofs=dofs)
+    heights = set()
+    keys = ("angle_deg", "offset_mm", *PegInHoleEnv.SPATIAL_OPTIONS)
+    for episode in range(4):
+        _, info = env.reset(seed=11 if episode == 0 else None)
+        plain.reset(options={key: info[key] for key in keys if key in info})  # the same start, centre 0
+        c = info["cell"]["compliance_center_mm"] * 1e-3
+        heights.add(c)
+        hinges = [j for j in range(env.robot.model.njnt) if env.robot.model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE]
+        np.testing.assert_allclose(env.robot.model.jnt_pos[hinges, 1], c, atol=1e-12)
+        np.testing.assert_allclose(env.robot.tip_position, plain.robot.tip_position, atol=1e-12)
+        pose = env.robot.pose
+        linear = [i for i in range(len(pose)) if i not in env.task.rotational]
+        pose[env.task.rotational] = 0.0
+        env.robot.place(pose, env.robot.stiffness)
+        np.testing.assert_allclose(env.robot.tip_position, pose[linear], atol=1e-12)
+    assert len(heights) == 4 and all(0.0 <= c <= 30e-3 for c in heights)
+
+
 def test_a_recovered_start_keeps_its_cell_and_the_cache_stays_small():
     env = _env(randomize={"hole_width_mm": [23.02, 23.5]}, force_limit_xy_N=5.0)
     _, info = env.reset(seed=0, options={"angle_deg": 0.0, "offset_mm": 5.0})
@@ -285,7 +310,7 @@ def test_the_draws_continue_exactly_after_pickling_the_env():
 
 @pytest.mark.parametrize("ranges, key", [
     ({"frictoin": [0.1, 0.6]}, "randomize.frictoin"),
-    ({"compliance_center_mm": [0.0, 5.0]}, "randomize.compliance_center_mm"),
+    ({"hole_depth_mm": [30.0, 40.0]}, "randomize.hole_depth_mm"),
     ({"friction": [0.6, 0.1]}, "randomize.friction"),
     ({"friction": [0.1]}, "randomize.friction"),
     ({"hole_width_mm": [22.9, 23.1]}, "randomize.hole_width_mm"),  # a corner where the peg does not fit

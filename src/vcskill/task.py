@@ -518,10 +518,12 @@ class TaskConfig:
         return values
 
 
-RANDOMIZABLE = ("friction", "hole_width_mm", "peg_width_mm", "edge_radius_mm", "chamfer_mm", "force_noise_N")
-"""Fields ``TaskConfig.randomize`` may draw per episode: the contact and the cell's tolerances. The
-others change the task's definition (limits, reward, depth H that ξ divides by, the start) or are
-ranges themselves (bias, stiffness error, hole axis, offset), and are refused."""
+RANDOMIZABLE = ("friction", "hole_width_mm", "peg_width_mm", "edge_radius_mm", "chamfer_mm", "force_noise_N",
+                "compliance_center_mm")
+"""Fields ``TaskConfig.randomize`` may draw per episode: the contact, the cell's tolerances and where the robot's
+compliance centre sits (the start is placed from the drawn cell, and the pose is the tip's at w = 0 for any
+centre, so the goal does not move). The others change the task's definition (limits, reward, depth H that ξ
+divides by, the start) or are ranges themselves (bias, stiffness error, hole axis, offset), and are refused."""
 
 GEOMETRY_FIELDS = ("dofs", "shape", "peg_width_mm", "hole_width_mm", "hole_depth_mm", "fillet_mm", "peg_length_mm",
                    "peg_thickness_mm", "edge_radius_mm", "chamfer_mm", "table_half_width_mm",
