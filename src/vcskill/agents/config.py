@@ -422,9 +422,11 @@ PRESETS: dict[str, dict] = {
     "cell": _CELL,
     # beyond the paper: one skill for cells it never met — the cell recipe trained on cells drawn per
     # episode over the robustness suite's ranges (issue 20; docs/search.md, "The robust preset")
+    # (the compliance centre drawn too since session 17: docs/search.md, "Session 17")
     "robust": merge_changes(merge_changes(_CELL, _SESSION12_CELL_LEARNER), {"task": {
         "hole_offset_range_mm": 2.0, "stiffness_error": 0.3, "hole_axis_deg": 1.0,
-        "randomize": {"friction": [0.1, 0.8], "hole_width_mm": [23.02, 23.5], "force_noise_N": [0.0, 1.0]}}}),
+        "randomize": {"friction": [0.1, 0.8], "hole_width_mm": [23.02, 23.5], "force_noise_N": [0.0, 1.0],
+                      "compliance_center_mm": [0.0, 30.0]}}}),
 }
 
 #: preset name -> one line for --help: what it is and where it departs from the paper.
@@ -450,8 +452,8 @@ PRESET_HELP: dict[str, str] = {
             "hole)",
     "robust": "the cell preset's inputs, guides and escape with its session-12 learner (I = 20 guided episodes, "
               "actor rate 3e-4, critic rate 1e-4, cloning weight 1.0, plateau patience 2), trained on cells drawn "
-              "per episode: friction U(0.1, 0.8), clearance U(0.02, 0.5) mm, force noise U(0, 1) N, hole offsets "
-              "±2 mm, stiffness error ±30 %, hole axis ±1°",
+              "per episode: friction U(0.1, 0.8), clearance U(0.02, 0.5) mm, force noise U(0, 1) N, compliance "
+              "centre U(0, 30) mm, hole offsets ±2 mm, stiffness error ±30 %, hole axis ±1°",
 }
 
 
