@@ -310,9 +310,10 @@ def _round_hole(g: _Dims3, segments: int, paired: bool) -> str:
         w = max(_WALL_THICK, rho)
         out += _box(f"wall_{i}", (R + w / 2) * e + [0, -(H + rho) / 2, 0], [w / 2, (H - rho) / 2, (R + w) * t], q,
                     _ONLY_BOTTOM)
-        # the wall's face as a plane (solid beyond it): compiled collidable (MuJoCo leaves geoms that collide
-        # with nothing out of its bounding-volume tree), switched off by build_model3d, and on by the robot for
-        # a bottom band wholly below the walls' top, where the plane and the box are the same (robot3d)
+        # the wall's face as a plane (solid beyond it), for a bottom band wholly below the walls' top, where the
+        # plane and the box are the same (robot3d). Paired: met through its pair, switched by the pair's margin;
+        # else compiled collidable (MuJoCo leaves geoms that collide with nothing out of its bounding-volume
+        # tree) and switched off by build_model3d, on by the robot
         plane_filter = _PAIRED if paired else _ONLY_BOTTOM
         out += (f'<geom name="plane_{i}" type="plane" pos="{_f(R * e + [0, -(H + rho) / 2, 0])}" '
                 f'zaxis="{_f(-e)}" size="{_f([(H - rho) / 2, R * t, 1e-3])}"{plane_filter} group="3"/>\n')
