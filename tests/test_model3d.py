@@ -16,7 +16,18 @@ import pytest
 from vcskill.sim import probes3d as p3
 from vcskill.sim import statics as st
 from vcskill.sim.model import PhysicsConfig, build_model
-from vcskill.sim.model3d import DOFS, PLANE_OFF_MARGIN, Cell3D, build_mjcf3d, build_model3d, plane_geoms
+from vcskill.sim.model3d import (
+    _ONLY_SIDE,
+    _PAIRED,
+    _SIDE,
+    DOFS,
+    PLANE_OFF_MARGIN,
+    Cell3D,
+    build_mjcf3d,
+    build_model3d,
+    plane_geoms,
+    plane_pairs,
+)
 from vcskill.sim.robot import StiffnessRobot
 from vcskill.sim.robot3d import StiffnessRobot3D, StiffnessRobotN, angles_from_matrix, hinge_axes, rotation_matrix
 from vcskill.task import TaskConfig
@@ -110,7 +121,7 @@ def test_round_hole_is_closed_and_planes_start_switched_off():
     model, data = _model(ROUND)
     assert len(plane_geoms(model)) == ROUND.hole_segments
     assert np.all(model.geom_conaffinity[plane_geoms(model)] == 0)
-    planes = [i for i in range(model.npair) if model.pair(i).name.startswith("plane_")]
+    planes = plane_pairs(model)
     assert len(planes) == ROUND.hole_segments and np.all(model.pair_margin[planes] == PLANE_OFF_MARGIN)
     down = np.array([0.0, -1.0, 0.0])
     for radius in (12.2e-3, 14e-3, 17e-3, 24e-3, 30e-3):
@@ -126,10 +137,8 @@ def _dynamic_twin(cell: Cell3D) -> mujoco.MjModel:
     """The same round cell with its explicit pairs replaced by the dynamic collisions they stand for (the edges
     with the side and the collar by contype/conaffinity; the planes off)."""
     mjcf = re.sub(r"\s*<pair [^>]*/>", "", build_mjcf3d(TASK, cell))
-    paired = ' contype="0" conaffinity="0"'
-    side, only_side = ' contype="2" conaffinity="0"', ' contype="0" conaffinity="2"'  # the peg side's bit
-    for name, bits in (("edge_", only_side), ("peg_body", side), ("peg_collar", side)):
-        mjcf = re.sub(rf'(<geom name="{name}[^>]*?){paired}', rf"\1{bits}", mjcf)
+    for name, bits in (("edge_", _ONLY_SIDE), ("peg_body", _SIDE), ("peg_collar", _SIDE)):
+        mjcf = re.sub(rf'(<geom name="{name}[^>]*?){_PAIRED}', rf"\1{bits}", mjcf)
     return mujoco.MjModel.from_xml_string(mjcf)
 
 
@@ -182,7 +191,7 @@ def test_a_round_robot_pickled_before_the_pairs_keeps_its_boxes():
     maybe on at pickling) resumes on the walls' boxes: walls collidable again, the planes no longer used."""
     robot = StiffnessRobot3D(TASK, ROUND)
     walls = robot._walls
-    state = dict(robot.__getstate__() if hasattr(robot, "__getstate__") else robot.__dict__)
+    state = dict(robot.__dict__)
     for key in ("_plane_pairs", "_plane_margin"):
         state.pop(key)
     planes = plane_geoms(robot.model)

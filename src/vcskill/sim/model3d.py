@@ -419,6 +419,11 @@ def _compiled(mjcf: str) -> mujoco.MjModel:
     return model
 
 
+def plane_pairs(model: mujoco.MjModel) -> np.ndarray:
+    """Ids of the explicit pairs of the round hole's wall planes with the band (empty without them)."""
+    return np.array([i for i in range(model.npair) if model.pair(i).name.startswith("plane_")], dtype=int)
+
+
 def plane_geoms(model: mujoco.MjModel) -> np.ndarray:
     """Ids of the round hole's wall planes (empty for the square cell)."""
     return np.array([i for i in range(model.ngeom) if model.geom(i).name.startswith("plane_")], dtype=int)

@@ -20,7 +20,7 @@ import mujoco
 import numpy as np
 
 from vcskill.sim.model import PhysicsConfig
-from vcskill.sim.model3d import _BAND_HALF, BAND_PEGS, PLANE_OFF_MARGIN, Cell3D, build_model3d
+from vcskill.sim.model3d import _BAND_HALF, BAND_PEGS, PLANE_OFF_MARGIN, Cell3D, build_model3d, plane_pairs
 from vcskill.sim.stiffness import StiffnessRobotN
 from vcskill.task import TaskConfig
 
@@ -95,8 +95,7 @@ class StiffnessRobot3D(StiffnessRobotN):
         self._cc = task.compliance_center_mm * 1e-3
         names = [self.model.geom(i).name for i in range(self.model.ngeom)]
         self._walls = np.array([i for i, n in enumerate(names) if n.startswith("wall_")], dtype=int)
-        self._plane_pairs = np.array([i for i in range(self.model.npair)
-                                      if self.model.pair(i).name.startswith("plane_")], dtype=int)
+        self._plane_pairs = plane_pairs(self.model)
         self._band = names.index("peg_bottom") if self.cell.round_peg in BAND_PEGS else -1
         self.use_planes = self.cell.shape == "round" and self._band >= 0 and len(self._plane_pairs) > 0
         """Round cell with a separate bottom band (capsule+mesh, capsule+disc): collide the band with the walls'
