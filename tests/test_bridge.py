@@ -860,13 +860,17 @@ def test_the_client_warns_when_the_robot_runs_another_stall_escape_than_the_lear
             with warnings.catch_warnings():
                 warnings.filterwarnings("error", message=".*stall_escape_after", category=UserWarning)
                 RemotePegInHoleEnv(server.url, task=TaskConfig(stall_escape_after=robot)).close()
+    with SimServer(port=0, task=TaskConfig(stall_escape_after=3)) as server:
+        with pytest.warns(UserWarning, match=r"stall_escape_frees_rotation = True, the robot at .* runs False"):
+            freed = TaskConfig(stall_escape_after=3, stall_escape_frees_rotation=True)
+            RemotePegInHoleEnv(server.url, task=freed).close()
 
 
 def test_vcskill_train_with_the_cell_preset_runs_through_the_bridge(tmp_path):
     """`vcskill train --preset cell --robot` (issue 20: the skill for the user's cell): its tilt and position
     inputs cross the bridge; the run equals an in-process one — log and actor weights. The simulated robot
-    tares its sensor and runs the stall escape as the preset's cell does (a real robot zeroes its own sensor;
-    ImpedanceBackend refuses the tare)."""
+    tares its sensor and runs the stall escape (the rotation freed) as the preset's cell does (a real robot
+    zeroes its own sensor; ImpedanceBackend refuses the tare)."""
     import csv
     import zipfile
 
@@ -874,7 +878,8 @@ def test_vcskill_train_with_the_cell_preset_runs_through_the_bridge(tmp_path):
 
     args = ["train", "--method", "mge", "--preset", "cell", "--episodes", "2", "--seed", "4", "--no-tensorboard",
             "--quiet"]
-    with SimServer(port=0, task=TaskConfig(tare_sensor=True, stall_escape_after=3)) as server:
+    cell = TaskConfig(tare_sensor=True, stall_escape_after=3, stall_escape_frees_rotation=True)
+    with SimServer(port=0, task=cell) as server:
         assert main([*args, "--robot", server.url, "--out", str(tmp_path / "remote")]) == 0
     assert main([*args, "--out", str(tmp_path / "local")]) == 0
     remote, local = (list(csv.DictReader((tmp_path / run / "episodes.csv").open())) for run in ("remote", "local"))

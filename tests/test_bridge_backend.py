@@ -233,3 +233,39 @@ def test_a_robot_that_does_not_report_the_tip_fails_the_position_input_clearly()
         with pytest.raises(ProtocolError, match="tip_position"):
             env.reset()
         env.close()
+
+
+class WedgedRobot(SpringRobot):
+    """A SpringRobot whose peg wedges 3 mm into the slot: deeper than that it does not sink, and it never
+    turns, whatever the rotation reference (the walls hold it upright)."""
+
+    def command(self, reference, stiffness) -> None:
+        super().command(reference, stiffness)
+        self.pose = np.array([self.pose[0], max(self.pose[1], -3e-3), 0.0])
+
+
+@pytest.mark.parametrize("frees_rotation", [False, True])
+def test_the_impedance_backend_runs_the_tasks_stall_escape(frees_rotation):
+    """A learner that turns the rotation reference 1° off the wedged peg and stops pushing stalls; after 3
+    stalled steps (the turn's included) the robot side pushes in its place: −Δy^Lmt a step at ESCAPE_STIFFNESS, the lateral
+    reference kept and the rotation reference onto the pose when the task frees it (as PegInHoleEnv)."""
+    from vcskill.safety import ESCAPE_STEPS, ESCAPE_STIFFNESS
+
+    task = TaskConfig(stall_escape_after=3, stall_escape_frees_rotation=frees_rotation)
+    robot = WedgedRobot(task, delay_s=0.0)
+    with BridgeServer(ImpedanceBackend(robot, task), port=0) as server:
+        env = RemotePegInHoleEnv(server.url, normalized=False, busy_timeout=0)
+        env.reset(options={"angle_deg": 0.0})
+        stiffness = [1000.0, 1000.0, 10.0]
+        while robot.pose[1] > -3e-3:  # down into the slot, onto the wedge
+            env.step(np.array([0.0, -1e-3, 0.0, *stiffness]))
+        infos = [env.step(np.array([0.0, 0.0, math.radians(1.0), *stiffness]))[4]]  # the turn: a stalled step too
+        infos += [env.step(np.array([0.0, 0.0, 0.0, *stiffness]))[4] for _ in range(2 + ESCAPE_STEPS)]
+        env.close()
+    assert [i["stall_escape"] for i in infos] == [False] * 3 + [True] * ESCAPE_STEPS
+    pushes = robot.commands[-ESCAPE_STEPS:]
+    before = robot.commands[-ESCAPE_STEPS - 1][0]
+    for n, (reference, k) in enumerate(pushes, start=1):
+        assert reference[0] == before[0] and reference[1] == pytest.approx(before[1] - n * task.step_limit[1])
+        assert reference[2] == (0.0 if frees_rotation else pytest.approx(math.radians(1.0)))
+        np.testing.assert_array_equal(k, ESCAPE_STIFFNESS)

@@ -8,7 +8,7 @@ from tests.conftest import physical_step
 
 from vcskill.env import PegInHoleEnv
 from vcskill.safety import apply_reduction, lppr, max_potential_energy, reduction_factor
-from vcskill.task import TaskConfig, normalize_action
+from vcskill.task import TaskConfig, denormalize_action, normalize_action
 
 TASK = TaskConfig()
 vec3 = st.lists(st.floats(-1e3, 1e3, allow_nan=False), min_size=3, max_size=3).map(np.array)
@@ -154,6 +154,55 @@ def test_a_peg_resting_on_the_surface_beside_the_hole_is_not_a_stall():
     assert not any(s.info["stall_escape"] for s in steps)
 
 
+class _PushThenTurnAndStop(_PushThenStop):
+    """As _PushThenStop, and turns the rotation reference 1° once the tip is 3 mm in, beyond what the walls
+    let the peg turn (about 0.6° there): the reference then stays off the pose (a commanded moment)."""
+
+    def reset(self):
+        self.turned = False
+
+    def act(self, obs, info):
+        physical = denormalize_action(super().act(obs, info), self.task)
+        if info.get("depth_mm", 0.0) > 3.0 and not self.turned:
+            physical[2], self.turned = np.radians(1.0), True
+        return normalize_action(physical, self.task)
+
+
+def test_the_freed_escape_puts_the_rotation_reference_on_the_pose_and_pushes_as_the_plain_one():
+    from vcskill.rollout import Start, rollout
+    from vcskill.safety import ESCAPE_STIFFNESS
+
+    task = TaskConfig(stall_escape_after=3, stall_escape_frees_rotation=True, max_steps=40)
+    steps = []
+    rollout(PegInHoleEnv(task), _PushThenTurnAndStop(task), Start(0.0, 0.0), seed=0, on_step=steps.append)
+    escaped = [s for s in steps if s.info["stall_escape"]]
+    assert escaped, "the escape never acted"
+    first = escaped[0]
+    before = steps[first.t - 1].info
+    assert abs(np.degrees(before["reference"][2] - before["pose"][2])) > 0.1  # the learner left a moment
+    for s in escaped:
+        previous = steps[s.t - 1].info
+        assert s.info["reference"][2] == pytest.approx(previous["pose"][2], abs=1e-12)  # w_d onto w
+        assert s.info["reference"][0] == pytest.approx(previous["reference"][0], abs=1e-12)  # x_d kept
+        assert s.info["reference"][1] == pytest.approx(previous["reference"][1] - task.step_limit[1], abs=1e-12)
+        assert np.allclose(s.info["stiffness"], ESCAPE_STIFFNESS)
+
+
+def test_the_freed_escape_moves_the_rotation_reference_at_most_a_step_limit():
+    from vcskill.safety import StallEscape
+
+    task = TaskConfig(stall_escape_after=3, stall_escape_frees_rotation=True)
+    escape = StallEscape.for_task(task)
+    escape.left = 2
+    limit = task.step_limit[2]
+    far = escape.physical_action(np.array([0.0, 0.0, 0.0]), np.array([5e-3, -1e-3, 3 * limit]))
+    near = escape.physical_action(np.array([0.0, 0.0, 0.0]), np.array([5e-3, -1e-3, -0.5 * limit]))
+    assert far[2] == pytest.approx(limit) and near[2] == pytest.approx(-0.5 * limit)
+    assert far[0] == near[0] == 0.0 and far[1] == near[1] == -task.step_limit[1]
+    assert np.allclose(StallEscape.for_task(TaskConfig(stall_escape_after=3)).physical_action(
+        np.zeros(3), np.array([5e-3, -1e-3, 3 * limit]))[:3], [0.0, -task.step_limit[1], 0.0])  # the plain one
+
+
 def test_stall_escape_after_must_be_a_non_negative_integer():
     from vcskill.task import ConfigError
 
@@ -167,7 +216,7 @@ def _pattern(escape, steps: int, overload_at: int | None = None) -> str:
     out = []
     for t in range(steps):
         if escape.acting():
-            escape.physical_action()
+            escape.physical_action(np.zeros(3), np.zeros(3))
             out.append("E")
         else:
             out.append("L")

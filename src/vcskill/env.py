@@ -377,7 +377,7 @@ class PegInHoleEnv(gym.Env):
         t = self.task
         escape_active = self._escape.acting()
         if escape_active:  # the stall escape acts in place of the learner (TaskConfig.stall_escape_after)
-            physical = self._escape.physical_action()
+            physical = self._escape.physical_action(self.robot.reference, self.robot.pose)
         lppr_active = False
         event = None
         reference = self.robot.reference

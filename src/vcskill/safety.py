@@ -9,6 +9,8 @@ and the largest possible potential energy ½ k^Lmt e² shrinks by ε²  (eq. 6).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 
@@ -64,11 +66,14 @@ class StallEscape:
     ``stiffness``. The push's own steps never count: after it the learner has ``after`` steps again before
     the next one. An overload or LPPR ends a push (LPPR's pull-back is not to be pushed against)."""
 
-    def __init__(self, after: int, step_limit: np.ndarray, stiffness: np.ndarray):
+    def __init__(self, after: int, step_limit: np.ndarray, stiffness: np.ndarray, free: Sequence[int] = ()):
         self.after = int(after)
-        delta = np.zeros_like(np.asarray(step_limit, dtype=float))
+        self.step_limit = np.asarray(step_limit, dtype=float)
+        delta = np.zeros_like(self.step_limit)
         delta[1] = -step_limit[1]  # y, the insertion axis, in both DOF sets
         self.push = np.concatenate([delta, np.asarray(stiffness, dtype=float)])
+        self.free = np.asarray(free, dtype=int)
+        """DOFs whose reference the push moves onto the pose (TaskConfig.stall_escape_frees_rotation)."""
         self.reset()
 
     @classmethod
@@ -76,7 +81,8 @@ class StallEscape:
         """The escape of ``task`` (a TaskConfig): its ``stall_escape_after``, step limit, and ESCAPE_STIFFNESS per
         DOF kind, clipped to the task's stiffness limits."""
         stiffness = np.minimum(task.per_dof(ESCAPE_STIFFNESS), task.stiffness_limit)
-        return cls(task.stall_escape_after, task.step_limit, stiffness)
+        free = task.rotational if task.stall_escape_frees_rotation else ()
+        return cls(task.stall_escape_after, task.step_limit, stiffness, free)
 
     def reset(self) -> None:
         self.stalled, self.left, self.pushed = 0, 0, False
@@ -85,11 +91,15 @@ class StallEscape:
         """Whether the escape acts in the coming step."""
         return self.left > 0
 
-    def physical_action(self) -> np.ndarray:
-        """The push [Δx_d (n), k (n)], one step of it spent."""
+    def physical_action(self, reference: np.ndarray, pose: np.ndarray) -> np.ndarray:
+        """The push [Δx_d (n), k (n)] from ``reference`` at ``pose``, one step of it spent: on the free DOFs
+        the increment that brings the reference onto the pose (within the step limit)."""
         self.left -= 1
         self.pushed = True
-        return self.push.copy()
+        push = self.push.copy()
+        gap = np.asarray(pose, dtype=float)[self.free] - np.asarray(reference, dtype=float)[self.free]
+        push[self.free] = np.clip(gap, -self.step_limit[self.free], self.step_limit[self.free])
+        return push
 
     def observe_observation(self, obs: np.ndarray, task, lppr_active: bool, overload: bool) -> None:
         """``observe`` read from observation (8) of ``task`` (a TaskConfig): depth ξ × hole depth, sinking −Δy."""

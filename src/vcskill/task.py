@@ -134,6 +134,10 @@ class TaskConfig:
     as LPPR acts in place of it on an overload, and its steps are not stored for the learner. A
     deterministic policy that stops pushing in a stalled state holds it to the time-out
     (docs/search.md, "Why the learned policy fails a misaligned hole")."""
+    stall_escape_frees_rotation: bool = False
+    """The stall escape's push also moves the rotation reference onto the pose (at most Δw^Lmt a step), so
+    its soft k_w commands no moment and the hole's walls turn the peg onto their axis; false = the
+    rotation reference stays where the learner left it (docs/search.md, "Session 18")."""
 
     # --- reward (eq. 10, 11) and episode ---
     reward_weights: tuple[float, float, float] = (1.0, 1.0, 0.1)
@@ -237,6 +241,9 @@ class TaskConfig:
         if not (isinstance(self.stall_escape_after, int) and not isinstance(self.stall_escape_after, bool)
                 and self.stall_escape_after >= 0):
             raise ConfigError("stall_escape_after", f"must be a non-negative integer, got {self.stall_escape_after!r}")
+        if not isinstance(self.stall_escape_frees_rotation, bool):
+            raise ConfigError("stall_escape_frees_rotation",
+                              f"must be true or false, got {self.stall_escape_frees_rotation!r}")
         if not (isinstance(self.max_steps, int) and self.max_steps > 0):
             raise ConfigError("max_steps", f"must be a positive integer, got {self.max_steps!r}")
         if len(self.reward_weights) != 3 or any(w < 0 for w in self.reward_weights):

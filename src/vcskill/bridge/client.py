@@ -143,11 +143,12 @@ class RemotePegInHoleEnv(gym.Env):
             differences = robot_differences(task, self.on_overload, self.task, self.on_overload, LIMIT_FIELDS)
             if differences:
                 raise ValueError(f"the robot at {self.url} differs from the task you passed: {'; '.join(differences)}")
-            if task.stall_escape_after != self.task.stall_escape_after:  # the robot side runs its own task's
-                warnings.warn(f"you train with stall_escape_after = {task.stall_escape_after}, the robot at {self.url} "
-                              f"runs {self.task.stall_escape_after} (0 also when its hello has no task object): its "
-                              "own task decides (ImpedanceBackend's task, or `vcskill serve-sim "
-                              "--stall-escape-after N`)", stacklevel=3)
+            for name in ("stall_escape_after", "stall_escape_frees_rotation"):  # the robot side runs its own task's
+                if getattr(task, name) != getattr(self.task, name):
+                    warnings.warn(f"you train with {name} = {getattr(task, name)}, the robot at {self.url} runs "
+                                  f"{getattr(self.task, name)} (the default also when its hello has no task object): "
+                                  "its own task decides (ImpedanceBackend's task, or `vcskill serve-sim "
+                                  "--stall-escape-after N` / a --task file)", stacklevel=3)
         if on_overload is not None and on_overload != self.on_overload:
             raise ValueError(f"the robot at {self.url} runs on_overload={self.on_overload!r}, you asked for "
                              f"{on_overload!r}; start the robot side with that mode")

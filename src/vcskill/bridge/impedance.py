@@ -167,7 +167,7 @@ class ImpedanceBackend:
         t, before = self.task, self.robot.read_state()
         escape_active = self._escape.acting()
         if escape_active:  # the stall escape pushes in place of the learner (TaskConfig.stall_escape_after)
-            action = self._escape.physical_action()
+            action = self._escape.physical_action(before.reference, before.pose)
         reference, lppr_active = before.reference, False
         if self._pending_overload:  # "continue" mode: LPPR acts first in this step (eq. 5, 7)
             reference, _, lppr_active = lppr(reference, before.pose, self._last.wrench, t.force_limit)
