@@ -247,8 +247,9 @@ class WedgedRobot(SpringRobot):
 @pytest.mark.parametrize("frees_rotation", [False, True])
 def test_the_impedance_backend_runs_the_tasks_stall_escape(frees_rotation):
     """A learner that turns the rotation reference 1° off the wedged peg and stops pushing stalls; after 3
-    stalled steps (the turn's included) the robot side pushes in its place: −Δy^Lmt a step at ESCAPE_STIFFNESS, the lateral
-    reference kept and the rotation reference onto the pose when the task frees it (as PegInHoleEnv)."""
+    stalled steps (the turn's included) the robot side pushes in its place: −Δy^Lmt a step at
+    ESCAPE_STIFFNESS, the lateral reference kept, and the rotation reference onto the pose when the task
+    frees it (as PegInHoleEnv)."""
     from vcskill.safety import ESCAPE_STEPS, ESCAPE_STIFFNESS
 
     task = TaskConfig(stall_escape_after=3, stall_escape_frees_rotation=frees_rotation)
