@@ -203,6 +203,19 @@ def test_the_freed_escape_moves_the_rotation_reference_at_most_a_step_limit():
         np.zeros(3), np.array([5e-3, -1e-3, 3 * limit]))[:3], [0.0, -task.step_limit[1], 0.0])  # the plain one
 
 
+def test_an_escape_pickled_before_the_freed_rotation_resumes_with_the_plain_push():
+    import pickle
+
+    from vcskill.safety import StallEscape
+
+    escape = StallEscape.for_task(TaskConfig(stall_escape_after=3))
+    old = StallEscape.__new__(StallEscape)
+    old.__dict__.update({k: v for k, v in escape.__dict__.items() if k not in ("free", "step_limit")})
+    old = pickle.loads(pickle.dumps(old))
+    old.left = 1
+    np.testing.assert_array_equal(old.physical_action(np.zeros(3), np.array([0.0, 0.0, 0.01])), escape.push)
+
+
 def test_stall_escape_after_must_be_a_non_negative_integer():
     from vcskill.task import ConfigError
 

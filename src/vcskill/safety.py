@@ -84,6 +84,12 @@ class StallEscape:
         free = task.rotational if task.stall_escape_frees_rotation else ()
         return cls(task.stall_escape_after, task.step_limit, stiffness, free)
 
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        if "free" not in state:  # pickled before the freed rotation (a checkpoint of session 17 or older)
+            self.free = np.zeros(0, dtype=int)
+            self.step_limit = np.abs(self.push[:len(self.push) // 2])
+
     def reset(self) -> None:
         self.stalled, self.left, self.pushed = 0, 0, False
 
