@@ -62,9 +62,11 @@ STALL_SINK_MM = 0.01
 class StallEscape:
     """Counts stalled steps — the tip deeper than STALL_INSIDE_MM, the pose sinking less than STALL_SINK_MM,
     neither LPPR nor an overload — and, after ``after`` of them in a row, pushes for ESCAPE_STEPS steps
-    (``physical_action``): −Δy^Lmt along the insertion axis, every other reference increment 0,
-    ``stiffness``. The push's own steps never count: after it the learner has ``after`` steps again before
-    the next one. An overload or LPPR ends a push (LPPR's pull-back is not to be pushed against)."""
+    (``physical_action``): −Δy^Lmt along the insertion axis, every other reference increment 0 but on the
+    ``free`` DOFs, whose reference it moves onto the pose (the rotation, with
+    TaskConfig.stall_escape_frees_rotation), ``stiffness``. The push's own steps never count: after it the
+    learner has ``after`` steps again before the next one. An overload or LPPR ends a push (LPPR's pull-back
+    is not to be pushed against)."""
 
     def __init__(self, after: int, step_limit: np.ndarray, stiffness: np.ndarray, free: Sequence[int] = ()):
         self.after = int(after)
