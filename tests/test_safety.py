@@ -156,7 +156,7 @@ def test_a_peg_resting_on_the_surface_beside_the_hole_is_not_a_stall():
 
 class _PushThenTurnAndStop(_PushThenStop):
     """As _PushThenStop, and turns the rotation reference 1° once the tip is 3 mm in, beyond what the walls
-    let the peg turn (about 0.6° there): the reference then stays off the pose (a commanded moment)."""
+    let the peg turn (0.84° there): the reference then stays off the pose (a commanded moment)."""
 
     def reset(self):
         self.turned = False
