@@ -241,20 +241,15 @@ class TaskConfig:
         if not (isinstance(self.stall_escape_after, int) and not isinstance(self.stall_escape_after, bool)
                 and self.stall_escape_after >= 0):
             raise ConfigError("stall_escape_after", f"must be a non-negative integer, got {self.stall_escape_after!r}")
-        if not isinstance(self.stall_escape_frees_rotation, bool):
-            raise ConfigError("stall_escape_frees_rotation",
-                              f"must be true or false, got {self.stall_escape_frees_rotation!r}")
         if not (isinstance(self.max_steps, int) and self.max_steps > 0):
             raise ConfigError("max_steps", f"must be a positive integer, got {self.max_steps!r}")
         if len(self.reward_weights) != 3 or any(w < 0 for w in self.reward_weights):
             raise ConfigError("reward_weights", "must be three non-negative numbers")
         if self.start_reference not in ("pose", "axis"):
             raise ConfigError("start_reference", f"must be 'pose' or 'axis', got {self.start_reference!r}")
-        if not isinstance(self.observe_tilt, bool):
-            raise ConfigError("observe_tilt", f"must be true or false, got {self.observe_tilt!r}")
         if self.workspace_angle_deg >= 90:
             raise ConfigError("workspace_angle_deg", "must be below 90°")
-        for name in ("observe_position", "tare_sensor"):
+        for name in ("observe_tilt", "observe_position", "tare_sensor", "stall_escape_frees_rotation"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(name, f"must be true or false, got {getattr(self, name)!r}")
         if self.stiffness_error >= 1:
