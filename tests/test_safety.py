@@ -203,6 +203,73 @@ def test_the_freed_escape_moves_the_rotation_reference_at_most_a_step_limit():
         np.zeros(3), np.array([5e-3, -1e-3, 3 * limit]))[:3], [0.0, -task.step_limit[1], 0.0])  # the plain one
 
 
+class _PressTurningFurther:
+    """Down at the step limit with soft k_x and k_w, turning the rotation reference 0.11° further each step:
+    what the cell preset's learner does from 3° (docs/search.md, "Session 19"). It enters tilted and wedges
+    ~1.3 mm in, where ℓ/d ≈ 0.06 < μ."""
+
+    def __init__(self, task):
+        self.task = task
+
+    def reset(self):
+        pass
+
+    def act(self, obs, info):
+        return normalize_action(np.array([0.0, -1e-3, 0.002, 50.0, 1500.0, 5.0]), self.task)
+
+
+@pytest.mark.parametrize("seed", [25, 29])  # hole axes −0.41° and −0.54°: 3.4° and 3.5° off the start's tilt
+def test_a_peg_wedged_at_the_mouth_is_freed_by_turning_it_upright_not_by_following_its_pose(seed):
+    from vcskill.rollout import Start, rollout
+
+    ended, turns = {}, []
+    for upright in (0.0, 1.5):
+        task = TaskConfig(stall_escape_after=3, stall_escape_frees_rotation=True, hole_axis_deg=0.6,
+                          stall_escape_upright_above_deg=upright, max_steps=40)
+        steps = []
+        ended[upright] = rollout(PegInHoleEnv(task), _PressTurningFurther(task), Start(3.0, 0.3), seed=seed,
+                                 on_step=steps.append)
+        assert ended[upright].reset_info["cell"]["hole_axis_deg"] < -0.4
+        turns += [s.info["reference"][2] - steps[s.t - 1].info["reference"][2]
+                  for s in steps if upright and s.info["stall_escape"]]
+    assert ended[0.0].ending.name == "OVERLOAD" and ended[0.0].depth_mm < 2.0  # the wedge held to the limit
+    assert ended[1.5].ending.name == "SUCCESS"
+    assert turns and min(turns) == pytest.approx(-TaskConfig().step_limit[2])  # a full step towards upright
+
+
+def test_the_upright_escape_turns_only_a_peg_tilted_past_its_threshold_and_keeps_the_yaw():
+    from vcskill.safety import StallEscape
+
+    limit = TaskConfig().step_limit[2]
+    planar = StallEscape.for_task(TaskConfig(stall_escape_after=3, stall_escape_frees_rotation=True,
+                                             stall_escape_upright_above_deg=1.5))
+    planar.left = 3
+    reference = np.array([0.0, 0.0, np.radians(3.0)])
+    past = planar.physical_action(reference, np.array([0.0, 0.0, np.radians(1.6)]))
+    within = planar.physical_action(reference, np.array([0.0, 0.0, np.radians(1.4)]))
+    assert past[2] == pytest.approx(-limit)  # towards 0, a step limit at most
+    assert within[2] == pytest.approx(np.radians(1.4 - 3.0))  # onto the pose
+    spatial = StallEscape.for_task(TaskConfig(dofs="spatial", stall_escape_after=3, stall_escape_frees_rotation=True,
+                                              stall_escape_upright_above_deg=1.5))
+    spatial.left = 1
+    pose = np.array([0.0, 0.0, 0.0, np.radians(1.2), 0.01, np.radians(1.2)])  # 1.7° of tilt, 0.01 rad of yaw
+    push = spatial.physical_action(np.zeros(6), pose)
+    assert push[3] == pytest.approx(0.0) and push[5] == pytest.approx(0.0)  # the tilt references held at 0
+    assert push[4] == pytest.approx(0.01)  # the yaw's onto the pose
+
+
+def test_the_upright_escape_needs_the_freed_rotation():
+    from vcskill.safety import StallEscape
+    from vcskill.task import ConfigError
+
+    with pytest.raises(ConfigError, match="stall_escape_upright_above_deg.*stall_escape_frees_rotation"):
+        TaskConfig(stall_escape_after=3, stall_escape_upright_above_deg=1.5)
+    with pytest.raises(ConfigError, match="stall_escape_upright_above_deg"):
+        TaskConfig(stall_escape_frees_rotation=True, stall_escape_upright_above_deg=-1.0)
+    with pytest.raises(ValueError, match="tilt DOFs"):
+        StallEscape(3, TaskConfig().step_limit, np.ones(3), free=(), upright_above=0.02, tilt_dofs=(2,))
+
+
 def test_an_escape_pickled_before_the_freed_rotation_resumes_with_the_plain_push():
     import pickle
 
@@ -210,10 +277,12 @@ def test_an_escape_pickled_before_the_freed_rotation_resumes_with_the_plain_push
 
     escape = StallEscape.for_task(TaskConfig(stall_escape_after=3))
     old = StallEscape.__new__(StallEscape)
-    old.__dict__.update({k: v for k, v in escape.__dict__.items() if k not in ("free", "step_limit")})
+    old.__dict__.update({k: v for k, v in escape.__dict__.items() if k not in ("free", "step_limit", "upright_above",
+                                                                          "tilt_dofs")})
     old = pickle.loads(pickle.dumps(old))
     old.left = 1
     np.testing.assert_array_equal(old.physical_action(np.zeros(3), np.array([0.0, 0.0, 0.01])), escape.push)
+    assert old.upright_above == 0.0
 
 
 def test_stall_escape_after_must_be_a_non_negative_integer():

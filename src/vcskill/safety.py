@@ -9,6 +9,7 @@ and the largest possible potential energy ½ k^Lmt e² shrinks by ε²  (eq. 6).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -64,11 +65,13 @@ class StallEscape:
     neither LPPR nor an overload — and, after ``after`` of them in a row, pushes for ESCAPE_STEPS steps
     (``physical_action``): −Δy^Lmt along the insertion axis, every other reference increment 0 but on the
     ``free`` DOFs, whose reference it moves onto the pose (the rotation, with
-    TaskConfig.stall_escape_frees_rotation), ``stiffness``. The push's own steps never count: after it the
-    learner has ``after`` steps again before the next one. An overload or LPPR ends a push (LPPR's pull-back
-    is not to be pushed against)."""
+    TaskConfig.stall_escape_frees_rotation) — or, while the peg's tilt exceeds ``upright_above`` [rad], the
+    tilt DOFs' towards upright (TaskConfig.stall_escape_upright_above_deg) — ``stiffness``. The push's own
+    steps never count: after it the learner has ``after`` steps again before the next one. An overload or
+    LPPR ends a push (LPPR's pull-back is not to be pushed against)."""
 
-    def __init__(self, after: int, step_limit: np.ndarray, stiffness: np.ndarray, free: Sequence[int] = ()):
+    def __init__(self, after: int, step_limit: np.ndarray, stiffness: np.ndarray, free: Sequence[int] = (),
+                 upright_above: float = 0.0, tilt_dofs: Sequence[int] = ()):
         self.after = int(after)
         self.step_limit = np.asarray(step_limit, dtype=float)
         delta = np.zeros_like(self.step_limit)
@@ -76,6 +79,14 @@ class StallEscape:
         self.push = np.concatenate([delta, np.asarray(stiffness, dtype=float)])
         self.free = np.asarray(free, dtype=int)
         """DOFs whose reference the push moves onto the pose (TaskConfig.stall_escape_frees_rotation)."""
+        if upright_above > 0 and not (len(tilt_dofs) and set(tilt_dofs) <= set(self.free.tolist())):
+            raise ValueError("upright_above: turns the tilt DOFs, which must be given and free")
+        self.upright_above = float(upright_above)
+        """Tilt [rad] beyond which the tilt DOFs are turned towards upright, not onto the pose (0: never)."""
+        self.tilt_dofs = np.asarray(tilt_dofs, dtype=int)
+        """The DOFs the peg tilts about (TaskConfig.tilt_dofs); the norm of the pose's angles about them is
+        the tilt to first order (spatial: within 0.02° at 9°, ``sim.robot3d.tilt_vector``), all a threshold
+        needs."""
         self.reset()
 
     @classmethod
@@ -84,13 +95,16 @@ class StallEscape:
         DOF kind, clipped to the task's stiffness limits."""
         stiffness = np.minimum(task.per_dof(ESCAPE_STIFFNESS), task.stiffness_limit)
         free = task.rotational if task.stall_escape_frees_rotation else ()
-        return cls(task.stall_escape_after, task.step_limit, stiffness, free)
+        upright = math.radians(task.stall_escape_upright_above_deg)
+        return cls(task.stall_escape_after, task.step_limit, stiffness, free, upright, task.tilt_dofs)
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
         if "free" not in state:  # pickled before the freed rotation (a checkpoint of session 17 or older)
             self.free = np.zeros(0, dtype=int)
             self.step_limit = np.abs(self.push[:len(self.push) // 2])
+        if "upright_above" not in state:  # pickled before the upright turn (session 18 or older)
+            self.upright_above, self.tilt_dofs = 0.0, np.zeros(0, dtype=int)
 
     def reset(self) -> None:
         self.stalled, self.left, self.pushed = 0, 0, False
@@ -101,11 +115,16 @@ class StallEscape:
 
     def physical_action(self, reference: np.ndarray, pose: np.ndarray) -> np.ndarray:
         """The push [Δx_d (n), k (n)] from ``reference`` at ``pose``, one step of it spent: on the free DOFs
-        the increment that brings the reference onto the pose (within the step limit)."""
+        the increment that brings the reference onto the pose — with the tilt beyond ``upright_above``, the
+        tilt DOFs' onto upright — within the step limit."""
         self.left -= 1
         self.pushed = True
         push = self.push.copy()
-        gap = np.asarray(pose, dtype=float)[self.free] - np.asarray(reference, dtype=float)[self.free]
+        pose = np.asarray(pose, dtype=float)
+        target = pose.copy()
+        if self.upright_above > 0 and np.linalg.norm(pose[self.tilt_dofs]) > self.upright_above:
+            target[self.tilt_dofs] = 0.0  # planar w; spatial r_x, r_z: upright, the yaw kept
+        gap = target[self.free] - np.asarray(reference, dtype=float)[self.free]
         push[self.free] = np.clip(gap, -self.step_limit[self.free], self.step_limit[self.free])
         return push
 

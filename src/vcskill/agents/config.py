@@ -398,7 +398,7 @@ _PAPER_LEARNER = {"learner": {"actor_noise_scale": 1.0, "symmetric_actor": False
 # (session 18: the stall escape frees the rotation — its push puts the rotation reference on the pose — so
 # the walls turn a peg wedged in a misaligned hole; docs/search.md, "Session 18")
 _CELL = {"task": {"observe_tilt": True, "observe_position": True, "tare_sensor": True, "stall_escape_after": 3,
-                  "stall_escape_frees_rotation": True},
+                  "stall_escape_frees_rotation": True, "stall_escape_upright_above_deg": 1.5},
          "learner": {"actor_learning_rate": 1e-3, "critic_learning_rate": 3e-4},
          "guide": {"upright_above_deg": 0.5, "upright_until_depth_mm": 6.0, "search": True, "episodes": 5},
          "cloning": {"self_imitation": False, "guide_share": 0.5, "weight": 2.0},
@@ -428,7 +428,7 @@ PRESETS: dict[str, dict] = {
     # (the compliance centre drawn too since session 17: docs/search.md, "Session 17")
     # (the plain stall escape: its numbers were measured with it, the freed one was not tried there)
     "robust": merge_changes(merge_changes(_CELL, _SESSION12_CELL_LEARNER), {"task": {
-        "stall_escape_frees_rotation": False,
+        "stall_escape_frees_rotation": False, "stall_escape_upright_above_deg": 0.0,
         "hole_offset_range_mm": 2.0, "stiffness_error": 0.3, "hole_axis_deg": 1.0,
         "randomize": {"friction": [0.1, 0.8], "hole_width_mm": [23.02, 23.5], "force_noise_N": [0.0, 1.0],
                       "compliance_center_mm": [0.0, 30.0]}}}),
@@ -454,7 +454,7 @@ PRESET_HELP: dict[str, str] = {
             "episodes with DAgger labels (cloning weight 2.0, share 0.5, no self-imitation), the actor's and the "
             "critic's learning rates 1e-3 and 3e-4, the sensor tared at every fresh start, the plateau freeze "
             "(patience 4), the stall escape (the controller pushes once the peg has not sunk for 3 steps inside the "
-            "hole, the rotation reference put on the pose)",
+            "hole, the rotation reference put on the pose, or turned upright when the peg is tilted over 1.5°)",
     "robust": "the cell preset's inputs, guides and escape (the rotation reference left where it is) with its "
               "session-12 learner (I = 20 guided episodes, "
               "actor rate 3e-4, critic rate 1e-4, cloning weight 1.0, plateau patience 2), trained on cells drawn "

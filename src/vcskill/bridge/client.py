@@ -143,7 +143,7 @@ class RemotePegInHoleEnv(gym.Env):
             differences = robot_differences(task, self.on_overload, self.task, self.on_overload, LIMIT_FIELDS)
             if differences:
                 raise ValueError(f"the robot at {self.url} differs from the task you passed: {'; '.join(differences)}")
-            for name in ("stall_escape_after", "stall_escape_frees_rotation"):  # the robot side runs its own task's
+            for name in ("stall_escape_after", "stall_escape_frees_rotation", "stall_escape_upright_above_deg"):
                 if getattr(task, name) != getattr(self.task, name):
                     warnings.warn(f"you train with {name} = {getattr(task, name)}, the robot at {self.url} runs "
                                   f"{getattr(self.task, name)} (the default also when its hello has no task object): "
