@@ -258,14 +258,17 @@ def test_the_upright_escape_turns_only_a_peg_tilted_past_its_threshold_and_keeps
     assert push[4] == pytest.approx(0.01)  # the yaw's onto the pose
 
 
-def test_the_upright_escape_needs_the_freed_rotation():
+def test_the_upright_turn_is_of_the_freed_rotation_only():
     from vcskill.safety import StallEscape
     from vcskill.task import ConfigError
 
-    with pytest.raises(ConfigError, match="stall_escape_upright_above_deg.*stall_escape_frees_rotation"):
-        TaskConfig(stall_escape_after=3, stall_escape_upright_above_deg=1.5)
-    with pytest.raises(ConfigError, match="stall_escape_upright_above_deg"):
-        TaskConfig(stall_escape_frees_rotation=True, stall_escape_upright_above_deg=-1.0)
+    plain = StallEscape.for_task(TaskConfig(stall_escape_after=3, stall_escape_upright_above_deg=1.5))
+    plain.left = 1
+    np.testing.assert_array_equal(plain.physical_action(np.zeros(3), np.array([0.0, 0.0, np.radians(3.0)])),
+                                  plain.push)  # the rotation reference stays: nothing freed, nothing turned
+    for bad in (-1.0, 90.0):
+        with pytest.raises(ConfigError, match="stall_escape_upright_above_deg"):
+            TaskConfig(stall_escape_frees_rotation=True, stall_escape_upright_above_deg=bad)
     with pytest.raises(ValueError, match="tilt DOFs"):
         StallEscape(3, TaskConfig().step_limit, np.ones(3), free=(), upright_above=0.02, tilt_dofs=(2,))
 

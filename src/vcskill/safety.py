@@ -85,8 +85,8 @@ class StallEscape:
         """Tilt [rad] beyond which the tilt DOFs are turned towards upright, not onto the pose (0: never)."""
         self.tilt_dofs = np.asarray(tilt_dofs, dtype=int)
         """The DOFs the peg tilts about (TaskConfig.tilt_dofs); the norm of the pose's angles about them is
-        the tilt to first order (spatial: within 0.02° at 9°, ``sim.robot3d.tilt_vector``), all a threshold
-        needs."""
+        the tilt to first order (spatial, against ``sim.robot3d.tilt_vector``: within 0.05° at 9° and a
+        yaw of 0.5°), all a threshold of a degree or two needs."""
         self.reset()
 
     @classmethod
@@ -95,7 +95,7 @@ class StallEscape:
         DOF kind, clipped to the task's stiffness limits."""
         stiffness = np.minimum(task.per_dof(ESCAPE_STIFFNESS), task.stiffness_limit)
         free = task.rotational if task.stall_escape_frees_rotation else ()
-        upright = math.radians(task.stall_escape_upright_above_deg)
+        upright = math.radians(task.stall_escape_upright_above_deg) if task.stall_escape_frees_rotation else 0.0
         return cls(task.stall_escape_after, task.step_limit, stiffness, free, upright, task.tilt_dofs)
 
     def __setstate__(self, state: dict) -> None:

@@ -139,11 +139,12 @@ class TaskConfig:
     its soft k_w commands no moment and the hole's walls turn the peg onto their axis; false = the
     rotation reference stays where the learner left it (docs/search.md, "Session 18")."""
     stall_escape_upright_above_deg: float = 0.0
-    """With the freed rotation and > 0: while the peg's measured tilt exceeds this, the push turns the tilt
-    references towards upright (0, at most Δw^Lmt a step) instead of onto the pose. A peg tilted past any
-    hole axis the cell has is wedged at the mouth (two-point contact ℓ < μd, Whitney's wedge), and only a
-    turn towards the hole's axis frees it; the pose would hold it (docs/search.md, "Session 19"). 0 = always
-    onto the pose."""
+    """With the freed rotation (without it, this does nothing) and > 0: while the peg's tilt exceeds this
+    (the norm of its tilt angles, the tilt to first order), the push turns the tilt references towards
+    upright (0, at most Δw^Lmt a step each) instead of onto the pose. A peg tilted past any hole axis the
+    cell has stalls at the mouth in two-point contact with ℓ < μd, Whitney's wedging condition; the pose
+    holds it there, a turn towards the hole's axis opens the contact (docs/search.md, "Session 19").
+    0 = always onto the pose."""
 
     # --- reward (eq. 10, 11) and episode ---
     reward_weights: tuple[float, float, float] = (1.0, 1.0, 0.1)
@@ -261,9 +262,6 @@ class TaskConfig:
                 raise ConfigError(name, f"must be true or false, got {getattr(self, name)!r}")
         if self.stall_escape_upright_above_deg >= 90:
             raise ConfigError("stall_escape_upright_above_deg", "must be below 90°")
-        if self.stall_escape_upright_above_deg > 0 and not self.stall_escape_frees_rotation:
-            raise ConfigError("stall_escape_upright_above_deg",
-                              "turns the freed rotation: set stall_escape_frees_rotation = true too, or leave it 0")
         if self.stiffness_error >= 1:
             raise ConfigError("stiffness_error", "must be below 1 (the realized stiffness K(1 + ε) stays ≥ 0)")
         if self.hole_axis_deg >= 45:
