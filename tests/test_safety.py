@@ -205,8 +205,8 @@ def test_the_freed_escape_moves_the_rotation_reference_at_most_a_step_limit():
 
 class _PressTurningFurther:
     """Down at the step limit with soft k_x and k_w, turning the rotation reference 0.11° further each step:
-    what the cell preset's learner does from 3° (docs/search.md, "Session 19"). It enters tilted and wedges
-    ~1.3 mm in, where ℓ/d ≈ 0.06 < μ."""
+    what the cell preset's learner does from 3° (docs/search.md, "Session 19"). It enters tilted and stalls
+    ~1.3 mm in, in two-point contact with ℓ/d ≈ 0.06 < μ (Whitney's wedging condition)."""
 
     def __init__(self, task):
         self.task = task
@@ -253,9 +253,10 @@ def test_the_upright_escape_turns_only_a_peg_tilted_past_its_threshold_and_keeps
                                               stall_escape_upright_above_deg=1.5))
     spatial.left = 1
     pose = np.array([0.0, 0.0, 0.0, np.radians(1.2), 0.01, np.radians(1.2)])  # 1.7° of tilt, 0.01 rad of yaw
-    push = spatial.physical_action(np.zeros(6), pose)
-    assert push[3] == pytest.approx(0.0) and push[5] == pytest.approx(0.0)  # the tilt references held at 0
-    assert push[4] == pytest.approx(0.01)  # the yaw's onto the pose
+    reference = np.array([0.0, 0.0, 0.0, 0.03, 0.004, -0.01])
+    push = spatial.physical_action(reference, pose)
+    assert push[3] == pytest.approx(-0.03) and push[5] == pytest.approx(0.01)  # the tilt references onto 0
+    assert push[4] == pytest.approx(0.006)  # the yaw's onto the pose
 
 
 def test_the_upright_turn_is_of_the_freed_rotation_only():

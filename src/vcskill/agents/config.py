@@ -397,6 +397,8 @@ _PAPER_LEARNER = {"learner": {"actor_noise_scale": 1.0, "symmetric_actor": False
 # reach 90 % 10 episodes sooner and stop short of it less often; docs/search.md, "Session 15")
 # (session 18: the stall escape frees the rotation — its push puts the rotation reference on the pose — so
 # the walls turn a peg wedged in a misaligned hole; docs/search.md, "Session 18")
+# (session 19: a peg tilted over 1.5°, stalled at the mouth of a hole whose axis leans the other way, is
+# turned upright instead; docs/search.md, "Session 19")
 _CELL = {"task": {"observe_tilt": True, "observe_position": True, "tare_sensor": True, "stall_escape_after": 3,
                   "stall_escape_frees_rotation": True, "stall_escape_upright_above_deg": 1.5},
          "learner": {"actor_learning_rate": 1e-3, "critic_learning_rate": 3e-4},
