@@ -203,16 +203,10 @@ def test_the_freed_escape_moves_the_rotation_reference_at_most_a_step_limit():
         np.zeros(3), np.array([5e-3, -1e-3, 3 * limit]))[:3], [0.0, -task.step_limit[1], 0.0])  # the plain one
 
 
-class _PressTurningFurther:
+class _PressTurningFurther(_PushThenStop):
     """Down at the step limit with soft k_x and k_w, turning the rotation reference 0.11° further each step:
     what the cell preset's learner does from 3° (docs/search.md, "Session 19"). It enters tilted and stalls
     ~1.3 mm in, in two-point contact with ℓ/d ≈ 0.06 < μ (Whitney's wedging condition)."""
-
-    def __init__(self, task):
-        self.task = task
-
-    def reset(self):
-        pass
 
     def act(self, obs, info):
         return normalize_action(np.array([0.0, -1e-3, 0.002, 50.0, 1500.0, 5.0]), self.task)
@@ -281,8 +275,8 @@ def test_an_escape_pickled_before_the_freed_rotation_resumes_with_the_plain_push
 
     escape = StallEscape.for_task(TaskConfig(stall_escape_after=3))
     old = StallEscape.__new__(StallEscape)
-    old.__dict__.update({k: v for k, v in escape.__dict__.items() if k not in ("free", "step_limit", "upright_above",
-                                                                          "tilt_dofs")})
+    added_since = ("free", "step_limit", "upright_above", "tilt_dofs")  # sessions 18 and 19
+    old.__dict__.update({k: v for k, v in escape.__dict__.items() if k not in added_since})
     old = pickle.loads(pickle.dumps(old))
     old.left = 1
     np.testing.assert_array_equal(old.physical_action(np.zeros(3), np.array([0.0, 0.0, 0.01])), escape.push)
